@@ -27,10 +27,14 @@ import torch
 
 from minidreamer.actor_critic import ActorCriticConfig
 from minidreamer.agent import AgentConfig
+from minidreamer.controller import ControllerConfig
+from minidreamer.mdnrnn import MDNRNNConfig
 from minidreamer.planner import PlannerConfig
 from minidreamer.rssm import RSSMConfig
 from minidreamer.run import RunConfig
+from minidreamer.vae import VAEConfig
 from minidreamer.world_model import WorldModelConfig
+from minidreamer.worldmodels import WorldModelsRun
 
 ENV_VAR = "MINIDREAMER_PRESET"
 DEFAULT = "small"
@@ -77,6 +81,7 @@ class Preset:
     atari_size: int  # side of the ALE / VizDoom observations; 64 in DreamerV3 and World Models
     baseline_episodes: int  # episodes per random baseline (notebook 00); the papers use 100
     atari_baseline_episodes: int  # the same for the slow envs (ALE, VizDoom)
+    worldmodels: WorldModelsRun  # notebook 01
     planning: PlanningRun  # notebook 02
     dreamer: dict  # env id (or "family/*") -> DreamerRun: notebook 03 and the CLI
 
@@ -109,8 +114,14 @@ def tiny() -> Preset:
     dreamer = {"minidreamer/*": DreamerRun(agent, run), "ALE/*": DreamerRun(
         agent, dataclasses.replace(run, size=64, steps=40, prefill=20, eval_every=40,
                                    eval_episodes=1))}
+    worldmodels = WorldModelsRun(
+        VAEConfig(z_size=8, depth=4, batch_size=16), MDNRNNConfig(hidden=16, batch_size=4,
+                                                                  seq_len=16),
+        ControllerConfig(popsize=4, dreams=2, generations=2, final_dreams=4),
+        episodes=3, vae_epochs=0.1, rnn_steps=4, eval_episodes=2, max_steps=60)
     return Preset("tiny", image_size=16, atari_size=64, baseline_episodes=5,
-                  atari_baseline_episodes=1, planning=planning, dreamer=dreamer)
+                  atari_baseline_episodes=1, worldmodels=worldmodels, planning=planning,
+                  dreamer=dreamer)
 
 
 def small() -> Preset:
@@ -141,8 +152,15 @@ def small() -> Preset:
                                 eval_episodes=3, checkpoint_every=10_000, replay_capacity=100_000)
     dreamer = {"minidreamer/*": DreamerRun(agent, catch), "minidreamer/Road-v0":
                DreamerRun(agent, road), "ALE/*": DreamerRun(agent, atari)}
+    # World Models on 2 cores (notebook 01): a fifth of the paper's data, V at half width and
+    # M at half the paper's units, CMA-ES with half its population.
+    worldmodels = WorldModelsRun(
+        VAEConfig(z_size=32, depth=16, lr=1e-3), MDNRNNConfig(hidden=256, batch_size=32),
+        ControllerConfig(popsize=32, dreams=16, generations=40, temperature=1.15),
+        episodes=400, vae_epochs=1.0, rnn_steps=1000)
     return Preset("small", image_size=32, atari_size=64, baseline_episodes=1000,
-                  atari_baseline_episodes=100, planning=planning, dreamer=dreamer)
+                  atari_baseline_episodes=100, worldmodels=worldmodels, planning=planning,
+                  dreamer=dreamer)
 
 
 def paper() -> Preset:
@@ -162,8 +180,11 @@ def paper() -> Preset:
                     eval_episodes=10, checkpoint_every=10_000)
     dreamer = {"minidreamer/*": DreamerRun(AgentConfig(), dataclasses.replace(run, size=64)),
                "ALE/*": DreamerRun(AgentConfig(), run)}
+    # [WM] Doom: 10,000 rollouts, z = 64, LSTM 512 with 5 Gaussians, CMA-ES 64 x 16 at tau 1.25.
+    worldmodels = WorldModelsRun(VAEConfig(), MDNRNNConfig(), ControllerConfig(generations=300))
     return Preset("paper", image_size=64, atari_size=64, baseline_episodes=1000,
-                  atari_baseline_episodes=100, planning=planning, dreamer=dreamer)
+                  atari_baseline_episodes=100, worldmodels=worldmodels, planning=planning,
+                  dreamer=dreamer)
 
 
 PRESETS = {"tiny": tiny, "small": small, "paper": paper}

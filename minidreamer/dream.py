@@ -1,0 +1,199 @@
+"""The dream: M run as an environment, and the real game seen through V and M.
+
+Two gymnasium environments with the same observation, ``[z, c, h]`` as a flat vector, and the
+same ``Discrete(3)`` actions, so one controller plays both [WM Sec. 4.3]:
+
+* ``DreamEnv``: no game at all. Each step feeds (z_t, a_t) to M, samples z_{t+1} at temperature
+  tau, pays +1 for surviving, and ends where M's done logit is positive (or at the step cap).
+  ``render()`` decodes z with V, so we can watch the dream.
+* ``LatentGameEnv``: the real VizDoom game, with each frame encoded by V (z sampled from
+  (mu, sigma), as the paper's code does) and M's state advanced by the same (z_t, a_t).
+
+Evolution needs thousands of dreams per generation, so ``dream_returns`` runs them all at once:
+one batched LSTM step for every candidate's every dream, with finished dreams dropped from the
+batch as they die.
+
+References:
+    [WM] Ha & Schmidhuber, "World Models", 2018, arXiv:1803.10122 (Sec. 4.3-4.5).
+
+Introduced in: notebooks/01_world_models.ipynb
+"""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+import torch
+
+from minidreamer.controller import ControllerConfig, controller_inputs, linear_actions, to_discrete
+from minidreamer.mdnrnn import MDNRNN, LSTMState, sample_mdn
+from minidreamer.vae import VAE, sample_latent
+
+NUM_ACTIONS = 3  # Take Cover: stay, right, left
+
+
+def one_hot(index: torch.Tensor) -> torch.Tensor:
+    """Take Cover's action index as the one-hot vector M reads. Shapes: ``(N,) -> (N, 3)``.
+
+    Introduced in: notebooks/01_world_models.ipynb
+    """
+    return torch.nn.functional.one_hot(index, NUM_ACTIONS).float()
+
+
+def start_latents(starts: tuple[torch.Tensor, torch.Tensor], n: int,
+                  generator: torch.Generator) -> torch.Tensor:
+    """``n`` first latents drawn from real first frames' (mu, logvar), as [WM code] does.
+
+    Introduced in: notebooks/01_world_models.ipynb
+    """
+    mu, logvar = starts  # (E, Z) each: one row per recorded episode
+    pick = torch.randint(len(mu), (n,), generator=generator)
+    return sample_latent(mu[pick], logvar[pick], generator)
+
+
+@torch.no_grad()
+def dream_returns(rnn: MDNRNN, config: ControllerConfig, params: np.ndarray, dreams: int,
+                  starts: tuple[torch.Tensor, torch.Tensor], seed: int = 0) -> np.ndarray:
+    """Dream survival of each controller in ``params``, all its dreams batched together.
+
+    Shapes: ``params (P, I + 1) -> returns (P, dreams)``.
+
+    Introduced in: notebooks/01_world_models.ipynb
+    """
+    g = torch.Generator().manual_seed(seed)
+    P = len(params)
+    theta = torch.as_tensor(params, dtype=torch.float32).repeat_interleave(dreams, 0)  # (N, I+1)
+    alive = torch.arange(P * dreams)  # which dreams are still running
+    z = start_latents(starts, P * dreams, g)  # (N, Z)
+    state = rnn.initial(P * dreams)
+    steps = torch.zeros(P * dreams)
+    for _ in range(config.max_steps):
+        a = to_discrete(linear_actions(theta, controller_inputs(config, z, state.h, state.c)))
+        out, state = rnn(z[:, None], one_hot(a)[:, None], state)
+        steps[alive] += 1  # +1 for each step survived, the death step included [WM code]
+        keep = out.done[:, 0] <= 0  # [WM code] the dream ends where the done logit is > 0
+        z = sample_mdn(type(out)(*(x[:, 0] for x in out)), config.temperature, g)
+        alive, z, theta = alive[keep], z[keep], theta[keep]
+        state = LSTMState(state.h[keep], state.c[keep])
+        if len(alive) == 0:
+            break
+    return steps.reshape(P, dreams).numpy()
+
+
+class DreamEnv(gymnasium.Env):
+    """M as a gymnasium env: observation ``[z, c, h]``, reward +1 a step, done from M's head.
+
+    Introduced in: notebooks/01_world_models.ipynb
+    """
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, vae: VAE, rnn: MDNRNN, starts: tuple[torch.Tensor, torch.Tensor],
+                 temperature: float = 1.0, max_steps: int = 2100):
+        self.vae, self.rnn, self.starts = vae, rnn, starts
+        self.temperature, self.max_steps = temperature, max_steps
+        size = rnn.z_size + 2 * rnn.config.hidden
+        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (size,), np.float32)
+        self.action_space = gymnasium.spaces.Discrete(NUM_ACTIONS)
+        self.render_mode = "rgb_array"
+        self._g = torch.Generator()
+
+    def _obs(self) -> np.ndarray:
+        return torch.cat([self.z, self.state.c, self.state.h], -1)[0].numpy()
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self._g.manual_seed(seed)
+        self.z = start_latents(self.starts, 1, self._g)  # (1, Z)
+        self.state, self.t = self.rnn.initial(1), 0
+        return self._obs(), {}
+
+    @torch.no_grad()
+    def step(self, action):
+        a = one_hot(torch.as_tensor([int(action)]))
+        out, self.state = self.rnn(self.z[:, None], a[:, None], self.state)
+        self.t += 1
+        terminated = bool(out.done[0, 0] > 0)
+        self.z = sample_mdn(type(out)(*(x[:, 0] for x in out)), self.temperature, self._g)
+        return self._obs(), 1.0, terminated, self.t >= self.max_steps, {}
+
+    @torch.no_grad()
+    def render(self) -> np.ndarray:
+        """V's picture of the current dream latent, ``(64, 64, C)`` uint8."""
+        return (self.vae.decode(self.z)[0].permute(1, 2, 0) * 255).round().byte().numpy()
+
+
+class LatentGameEnv(gymnasium.Wrapper):
+    """The real game seen as C sees it: each frame through V, M's state advanced each step.
+
+    Introduced in: notebooks/01_world_models.ipynb
+    """
+
+    def __init__(self, env: gymnasium.Env, vae: VAE, rnn: MDNRNN):
+        super().__init__(env)
+        self.vae, self.rnn = vae, rnn
+        size = rnn.z_size + 2 * rnn.config.hidden
+        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (size,), np.float32)
+        self._g = torch.Generator()
+
+    @torch.no_grad()
+    def _encode(self, frame: np.ndarray) -> torch.Tensor:
+        self.frame = frame
+        mu, logvar = self.vae.encode(torch.as_tensor(frame)[None])
+        return sample_latent(mu, logvar, self._g)  # (1, Z)
+
+    def _obs(self) -> np.ndarray:
+        return torch.cat([self.z, self.state.c, self.state.h], -1)[0].numpy()
+
+    def reset(self, seed=None, options=None):
+        if seed is not None:
+            self._g.manual_seed(seed)
+        frame, info = self.env.reset(seed=seed, options=options)
+        self.z, self.state = self._encode(frame), self.rnn.initial(1)
+        return self._obs(), info
+
+    @torch.no_grad()
+    def step(self, action):
+        a = one_hot(torch.as_tensor([int(action)]))
+        _, self.state = self.rnn(self.z[:, None], a[:, None], self.state)
+        frame, reward, terminated, truncated, info = self.env.step(int(action))
+        self.z = self._encode(frame)
+        return self._obs(), reward, terminated, truncated, info
+
+    def render(self) -> np.ndarray:
+        """The real frame C is looking at, ``(64, 64, C)`` uint8."""
+        return np.moveaxis(self.frame, 0, -1)
+
+
+def controller_action(config: ControllerConfig, params: np.ndarray, obs: np.ndarray,
+                      z_size: int) -> int:
+    """C's action from one ``[z, c, h]`` observation of either env.
+
+    Introduced in: notebooks/01_world_models.ipynb
+    """
+    x = torch.as_tensor(obs, dtype=torch.float32)[None]
+    D = (x.shape[-1] - z_size) // 2
+    z, c, h = x.split([z_size, D, D], -1)  # (1, Z), (1, D), (1, D)
+    theta = torch.as_tensor(params, dtype=torch.float32)[None]
+    return int(to_discrete(linear_actions(theta, controller_inputs(config, z, h, c)))[0])
+
+
+def play(env: gymnasium.Env, config: ControllerConfig, params: np.ndarray, episodes: int,
+         z_size: int, seed: int = 0, progress: bool = True) -> np.ndarray:
+    """Returns of ``episodes`` episodes of controller ``params`` in a dream or the real game.
+
+    Introduced in: notebooks/01_world_models.ipynb
+    """
+    from tqdm.auto import trange
+
+    returns = np.zeros(episodes)
+    for i in trange(episodes, desc="episodes", disable=not progress, leave=False):
+        obs, _ = env.reset(seed=seed + i)
+        done = False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(
+                controller_action(config, params, obs, z_size))
+            returns[i] += reward
+            done = terminated or truncated
+    return returns

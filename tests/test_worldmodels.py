@@ -1,0 +1,178 @@
+"""World Models: V, M, C, the dream, and the pipeline end to end under ``tiny``."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from minidreamer import presets
+from minidreamer import worldmodels as W
+from minidreamer.controller import LEFT, RIGHT, STAY, ControllerConfig, evolve, to_discrete
+from minidreamer.dream import DreamEnv, dream_returns, play
+from minidreamer.mdnrnn import MDNOutput, MDNRNN, MDNRNNConfig, mdn_nll, mdnrnn_loss, sample_mdn
+from minidreamer.vae import VAE, VAEConfig, gaussian_kl, vae_loss
+
+
+def squares(n=64, seed=0):
+    """Frames with one bright square at a random place: a toy set V must learn to draw."""
+    g = np.random.default_rng(seed)
+    x = np.zeros((n, 3, 64, 64), np.uint8)
+    for i, (r, c) in enumerate(g.integers(0, 48, (n, 2))):
+        x[i, :, r:r + 16, c:c + 16] = 255
+    return torch.from_numpy(x)
+
+
+def test_vae_loss_falls_on_synthetic_frames():
+    torch.manual_seed(0)
+    model = VAE(VAEConfig(z_size=8, depth=8, lr=1e-3))
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    x = squares()
+    first = vae_loss(model, x).recon.item()
+    for _ in range(80):
+        loss = vae_loss(model, x).loss
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert vae_loss(model, x).recon.item() < 0.5 * first
+
+
+def test_vae_rejects_other_frame_sizes():
+    with pytest.raises(ValueError, match=r"\(3, 64, 64\)"):
+        VAE(VAEConfig(z_size=4, depth=4)).encode(torch.zeros(2, 3, 32, 32))
+
+
+def test_gaussian_kl_matches_torch():
+    mu, logvar = torch.randn(5, 3), torch.randn(5, 3)
+    q = torch.distributions.Normal(mu, torch.exp(0.5 * logvar))
+    p = torch.distributions.Normal(torch.zeros(3), torch.ones(3))
+    ref = torch.distributions.kl_divergence(q, p).sum(-1)
+    torch.testing.assert_close(gaussian_kl(mu, logvar), ref)
+
+
+def random_output(shape=(4, 6), K=5, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    logmix = torch.log_softmax(torch.randn(*shape, K, generator=g), -1)
+    return MDNOutput(logmix, torch.randn(*shape, K, generator=g),
+                     0.3 * torch.randn(*shape, K, generator=g), torch.zeros(shape[:-1]))
+
+
+def test_mdn_nll_matches_mixture_same_family():
+    out = random_output()
+    y = torch.randn(4, 6)
+    mix = torch.distributions.MixtureSameFamily(
+        torch.distributions.Categorical(logits=out.logmix),
+        torch.distributions.Normal(out.mean, out.logstd.exp()))
+    torch.testing.assert_close(mdn_nll(out, y), -mix.log_prob(y))
+
+
+def test_mdn_fit_recovers_the_means_of_a_known_mixture():
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    means, weights = torch.tensor([-4.0, 0.0, 3.0]), torch.tensor([0.3, 0.5, 0.2])
+    model = MDNRNN(MDNRNNConfig(hidden=8, mixtures=3), z_size=1, action_size=1)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-2)
+    for _ in range(400):
+        k = torch.multinomial(weights, 512, replacement=True, generator=g)
+        target = means[k] + 0.3 * torch.randn(512, generator=g)
+        # sequences of length 2 whose inputs are constant: M must learn the marginal mixture
+        z = torch.stack([torch.zeros(512), target], 1)[..., None]  # (512, 2, 1)
+        terms = mdnrnn_loss(model, z, torch.zeros(512, 2, 1), torch.zeros(512, 2, dtype=bool))
+        opt.zero_grad()
+        terms.loss.backward()
+        opt.step()
+    out, _ = model(torch.zeros(1, 1, 1), torch.zeros(1, 1, 1))
+    order = out.mean[0, 0, 0].argsort()
+    torch.testing.assert_close(out.mean[0, 0, 0][order], means, atol=0.25, rtol=0)
+    torch.testing.assert_close(out.logmix[0, 0, 0][order].exp(), weights, atol=0.05, rtol=0)
+
+
+def test_temperature_zero_picks_the_top_component_mean():
+    out = random_output()
+    top = out.mean.gather(-1, out.logmix.argmax(-1, keepdim=True))[..., 0]
+    torch.testing.assert_close(sample_mdn(out, 0.0), top)
+    near_zero = sample_mdn(out, 1e-6, torch.Generator().manual_seed(1))
+    torch.testing.assert_close(near_zero, top, atol=1e-2, rtol=0)
+    assert not torch.allclose(sample_mdn(out, 1.0, torch.Generator().manual_seed(1)), top)
+    with pytest.raises(ValueError, match="temperature"):
+        sample_mdn(out, -1.0)
+
+
+def test_cma_es_finds_the_optimum_of_a_quadratic():
+    target = np.array([0.5, -0.3, 0.2, 0.1])
+    config = ControllerConfig(popsize=12, generations=60, sigma0=0.3, final_dreams=1)
+    ev = evolve(lambda p, n, s: -((p - target) ** 2).sum(1), 4, config, progress=False)
+    np.testing.assert_allclose(ev.params, target, atol=1e-2)
+    assert ev.history[-1]["best"] > ev.history[0]["best"]
+
+
+def test_nan_fitness_stops_with_a_message():
+    config = ControllerConfig(popsize=4, generations=2)
+    with pytest.raises(FloatingPointError, match="not finite"):
+        evolve(lambda p, n, s: np.full(len(p), np.nan), 3, config, progress=False)
+
+
+def test_discrete_actions_follow_the_thresholds_and_the_button_map():
+    a = torch.tensor([-0.9, -0.2, 0.0, 0.3, 0.5])
+    assert to_discrete(a).tolist() == [LEFT, STAY, STAY, STAY, RIGHT]
+    env = W.make_game(presets.load_preset("tiny").worldmodels)
+    buttons = [str(b) for b in env.unwrapped.game.get_available_buttons()]
+    pressed = {i: [buttons[j] for j in np.flatnonzero(m)]
+               for i, m in enumerate(env.unwrapped.button_map)}
+    env.close()
+    assert pressed[STAY] == [] and "LEFT" in pressed[LEFT][0] and "RIGHT" in pressed[RIGHT][0]
+
+
+def test_batched_dreams_match_the_dream_env_when_deterministic():
+    torch.manual_seed(0)
+    vae, rnn = VAE(VAEConfig(z_size=4, depth=4)), MDNRNN(MDNRNNConfig(hidden=8), 4, 3)
+    with torch.no_grad():  # a done head that fires once the latent drifts far enough
+        rnn.head.bias[0] = -1.0
+    starts = (torch.randn(3, 4), torch.full((3, 4), -math.inf))  # sigma 0: z0 = mu exactly
+    config = ControllerConfig(temperature=0.0, max_steps=40, use_c=False)
+    params = np.random.default_rng(0).normal(0, 1, (3, 4 + 8 + 1))
+    batched = dream_returns(rnn, config, params, 1, (starts[0][:1], starts[1][:1]))[:, 0]
+    env = DreamEnv(vae, rnn, (starts[0][:1], starts[1][:1]), temperature=0.0, max_steps=40)
+    single = [play(env, config, p, 1, 4, progress=False)[0] for p in params]
+    np.testing.assert_array_equal(batched, single)
+    assert env.render().shape == (64, 64, 3)
+
+
+def test_pipeline_runs_end_to_end_under_tiny(tmp_path):
+    run = presets.load_preset("tiny").worldmodels
+    with pytest.raises(FileNotFoundError, match="no rollouts"):
+        W.load_rollouts(str(tmp_path))
+    W.collect(run, str(tmp_path), progress=False)
+    data = W.load_rollouts(str(tmp_path))
+    assert data["obs"].shape[1:] == (3, 64, 64) and data["obs"].dtype == np.uint8
+    assert len(data["lengths"]) == run.episodes == len(data["starts"])
+    vae, _ = W.train_vae(run, str(tmp_path), data, progress=False)
+    latents = W.encode(vae, data, str(tmp_path))
+    assert latents["mu"].shape == (len(data["obs"]), run.vae.z_size)
+    rnn, hist = W.train_mdnrnn(run, str(tmp_path), data, latents, progress=False)
+    assert len(hist) == run.rnn_steps
+    starts = W.start_states(data, latents)
+    result = W.evolve_and_score(run, str(tmp_path), vae, rnn, starts, run.controller,
+                                progress=False)
+    assert result["real"].shape == (run.eval_episodes,)
+    assert np.all(result["real"] >= 1) and np.all(result["real"] <= run.max_steps)
+    assert result["dream"].shape == (run.eval_episodes,)
+    # a rerun finds every artefact and trains nothing more
+    rnn2, hist2 = W.train_mdnrnn(run, str(tmp_path), data, latents, progress=False)
+    assert len(hist2) == len(hist)
+    torch.testing.assert_close(rnn2.head.weight, rnn.head.weight)
+
+
+def test_training_resumes_and_refuses_another_config(tmp_path):
+    run = presets.load_preset("tiny").worldmodels
+    W.collect(dataclasses.replace(run, episodes=1), str(tmp_path), progress=False)
+    data = W.load_rollouts(str(tmp_path))
+    short = dataclasses.replace(run, vae_epochs=1.0)
+    _, first = W.train_vae(short, str(tmp_path), data, progress=False)
+    _, longer = W.train_vae(dataclasses.replace(run, vae_epochs=3.0), str(tmp_path), data,
+                            progress=False)
+    assert len(longer) > len(first) and longer[:len(first)] == first
+    other = dataclasses.replace(run, vae=dataclasses.replace(run.vae, z_size=5))
+    with pytest.raises(ValueError, match="z_size: 8 -> 5"):
+        W.train_vae(other, str(tmp_path), data, progress=False)
