@@ -1,9 +1,11 @@
-"""The command line: ``python -m minidreamer train ...`` and ``python -m minidreamer eval ...``.
+"""The command line: ``train``, ``eval`` (Dreamer) and ``worldmodels`` (the 2018 pipeline).
 
     python -m minidreamer train --env minidreamer/Catch-v0 --preset small --out runs/catch
     python -m minidreamer eval --checkpoint runs/catch/checkpoint.pt --episodes 100
+    python -m minidreamer worldmodels --preset small --out runs/wm --temperatures 1.0 1.15
 
-``train`` resumes when ``--out`` already holds a checkpoint of the same config.
+``train`` resumes when ``--out`` already holds a checkpoint of the same config; ``worldmodels``
+skips every stage whose artefact is already in ``--out``.
 
 Introduced in: notebooks/03_dreamer.ipynb
 """
@@ -43,7 +45,66 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--episodes", type=int, default=100, help="episodes to play (default 100)")
     ev.add_argument("--greedy", action="store_true", help="play the policy's mode, not samples")
     ev.add_argument("--device", default=None, help="cpu or cuda (default: cuda if present)")
+    wm = sub.add_parser("worldmodels", help="World Models on VizDoom Take Cover: collect, "
+                        "train V and M, evolve C in the dream at each temperature, score it")
+    wm.add_argument("--preset", default=None, help="tiny, small or paper "
+                    "(default: $MINIDREAMER_PRESET, else small)")
+    wm.add_argument("--out", required=True, help="run folder; stages already there are reused")
+    wm.add_argument("--temperatures", type=float, nargs="+", default=None,
+                    help="dream temperatures to evolve C at (default: the preset's)")
+    wm.add_argument("--z-only", action="store_true", help="C sees z only (the ablation)")
+    wm.add_argument("--eval-episodes", type=int, default=None,
+                    help="real episodes per controller (default: the preset's, 100)")
+    wm.add_argument("--table", default=None, help="CSV to write the temperature table to "
+                    "(default: OUT/temperatures.csv)")
+    wm.add_argument("--seed", type=int, default=0, help="seed of rollouts, training and CMA-ES")
     return parser
+
+
+def worldmodels(args) -> dict:
+    """``python -m minidreamer worldmodels``: every stage, then one table row per temperature.
+
+    Introduced in: notebooks/01_world_models.ipynb
+    """
+    import csv
+    import time
+
+    from minidreamer import presets
+    from minidreamer import worldmodels as W
+
+    preset = presets.load_preset(args.preset)
+    run = preset.worldmodels
+    if args.eval_episodes is not None:
+        run = dataclasses.replace(run, eval_episodes=args.eval_episodes)
+    start = time.time()
+    W.collect(run, args.out, args.seed)
+    data = W.load_rollouts(args.out)
+    vae, _ = W.train_vae(run, args.out, data, args.seed)
+    latents = W.encode(vae, data, args.out)
+    rnn, _ = W.train_mdnrnn(run, args.out, data, latents, args.seed)
+    starts = W.start_states(data, latents)
+    rows = []
+    for tau in args.temperatures or [run.controller.temperature]:
+        config = dataclasses.replace(run.controller, temperature=tau, use_h=not args.z_only,
+                                     use_c=not args.z_only)
+        r = W.evolve_and_score(run, args.out, vae, rnn, starts, config, args.seed)
+        rows.append({"temperature": tau, "inputs": W.controller_tag(config).split("_")[1],
+                     "dream_mean": r["dream"].mean(), "dream_std": r["dream"].std(),
+                     "real_mean": r["real"].mean(), "real_std": r["real"].std(),
+                     "episodes": len(r["real"]), "generations": len(r["history"]),
+                     "evolve_s": float(r["evolve_s"]), "real_s": float(r["real_s"])})
+        print(json.dumps({k: round(float(v), 1) if k != "inputs" else v
+                          for k, v in rows[-1].items()}), flush=True)
+    table = args.table or os.path.join(args.out, "temperatures.csv")
+    with open(table, "w", newline="") as f:
+        f.write(f"# python -m minidreamer worldmodels --preset {preset.name} "
+                f"--temperatures {' '.join(str(r['temperature']) for r in rows)}"
+                f"{' --z-only' if args.z_only else ''} (this call: "
+                f"{time.time() - start:.0f} s; stages found in --out were reused)\n")
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return {"table": table, "rows": len(rows)}
 
 
 def _setup(env_id: str, preset_name: str | None, device: str | None, seed: int = 0,
@@ -67,6 +128,9 @@ def main(argv: list[str] | None = None) -> int:
     Introduced in: notebooks/03_dreamer.ipynb
     """
     args = build_parser().parse_args(argv)
+    if args.command == "worldmodels":
+        print(json.dumps(worldmodels(args)))
+        return 0
     from minidreamer.run import evaluate, train_agent
 
     if args.command == "train":

@@ -31,3 +31,15 @@ def test_bad_input_is_named(tmp_path, capsys):
         main(["train", "--env", "Nope-v0", "--preset", "tiny", "--out", str(tmp_path)])
     assert main(["eval", "--checkpoint", str(tmp_path / "missing.pt")]) == 2
     assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_worldmodels_command_writes_the_temperature_table(tmp_path, capsys):
+    out = str(tmp_path / "wm")
+    argv = ["worldmodels", "--preset", "tiny", "--out", out, "--temperatures", "0.5", "1.2"]
+    assert main(argv) == 0
+    lines = open(os.path.join(out, "temperatures.csv")).read().splitlines()
+    assert lines[0].startswith("# python -m minidreamer worldmodels --preset tiny")
+    assert lines[1].startswith("temperature,inputs,dream_mean")
+    assert [row.split(",")[:2] for row in lines[2:]] == [["0.5", "zch"], ["1.2", "zch"]]
+    assert {"vae.pt", "mdnrnn.pt", "latents.npz", "controller_tau0.5_zch.npz"} <= set(
+        os.listdir(out))
