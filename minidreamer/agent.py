@@ -8,6 +8,7 @@ gradient flows between the two.
 
 References:
     [DV3] Hafner et al., "Mastering Diverse Domains through World Models", arXiv:2301.04104v1.
+    [DwT] Zeng et al., "Dreaming with Transformers", AAAI 2022 workshop (shared/papers 000).
 
 Introduced in: notebooks/03_dreamer.ipynb
 """
@@ -24,6 +25,7 @@ from gymnasium import spaces
 from minidreamer.actor_critic import ActorCritic, ActorCriticConfig
 from minidreamer.rssm import RSSMConfig
 from minidreamer.train import action_size, batch_to_torch
+from minidreamer.transformer import TransformerConfig
 from minidreamer.world_model import WorldModel, WorldModelConfig, world_model_loss
 
 
@@ -37,6 +39,7 @@ class AgentConfig:
     world_model: WorldModelConfig = WorldModelConfig()
     rssm: RSSMConfig = RSSMConfig()
     actor_critic: ActorCriticConfig = ActorCriticConfig()
+    transformer: TransformerConfig = TransformerConfig()  # used if world_model.dynamics says so
 
 
 def check_spaces(observation_space: spaces.Space, action_space: spaces.Space):
@@ -63,9 +66,10 @@ class Dreamer(torch.nn.Module):
         self.config, self.action_space = config, action_space
         self.discrete = isinstance(action_space, spaces.Discrete)
         A = action_size(action_space)
-        self.world_model = WorldModel(config.world_model, observation_space.shape, A, config.rssm)
-        self.actor_critic = ActorCritic(config.actor_critic, config.rssm.feature_size, A,
-                                        self.discrete)
+        self.world_model = WorldModel(config.world_model, observation_space.shape, A, config.rssm,
+                                      transformer=config.transformer)
+        feature_size = self.world_model.dynamics.config.feature_size
+        self.actor_critic = ActorCritic(config.actor_critic, feature_size, A, self.discrete)
         self.wm_opt = torch.optim.Adam(self.world_model.parameters(), config.world_model.lr,
                                        eps=1e-8)
         self.state, self.prev_action = None, None
@@ -75,8 +79,12 @@ class Dreamer(torch.nn.Module):
         return next(self.parameters()).device
 
     @torch.no_grad()
-    def act(self, obs: np.ndarray, is_first: np.ndarray, greedy: bool = False) -> np.ndarray:
+    def act(self, obs: np.ndarray, is_first: np.ndarray, greedy: bool = False,
+            observed: np.ndarray | None = None) -> np.ndarray:
         """Actions for a batch of observations, in the env's format (ints or float vectors).
+
+        The state (for the transformer core, with its key/value cache) is kept from one call to
+        the next and reset per env where ``is_first``. ``observed``: the ``envs.Blackout`` flags.
 
         Shapes: obs ``(n, *obs_shape)``, is_first ``(n,)`` bool -> actions ``(n,)`` or ``(n, A)``.
         """
@@ -87,7 +95,9 @@ class Dreamer(torch.nn.Module):
             self.state = wm.dynamics.initial(n)
             self.prev_action = torch.zeros(n, wm.action_size, device=self.device)
         first = torch.as_tensor(is_first, device=self.device)
-        self.state, _ = wm.dynamics.obs_step(self.state, self.prev_action, embed, first)
+        if observed is not None:
+            observed = torch.as_tensor(observed, device=self.device)
+        self.state, _ = wm.dynamics.obs_step(self.state, self.prev_action, embed, first, observed)
         action = self.actor_critic.policy(self.state, greedy=greedy)  # (n, A)
         self.prev_action = action
         if self.discrete:
@@ -141,7 +151,8 @@ def config_from_dict(data: dict) -> AgentConfig:
     Introduced in: notebooks/03_dreamer.ipynb
     """
     return AgentConfig(WorldModelConfig(**data["world_model"]), RSSMConfig(**data["rssm"]),
-                       ActorCriticConfig(**data["actor_critic"]))
+                       ActorCriticConfig(**data["actor_critic"]),
+                       TransformerConfig(**data["transformer"]))
 
 
 def config_diff(saved: dict, current: dict, prefix: str = "") -> list[str]:
@@ -174,17 +185,20 @@ def save_checkpoint(agent: Dreamer, path: str, **extra) -> None:
     os.replace(tmp, path)
 
 
-def load_checkpoint(agent: Dreamer, path: str) -> dict:
+def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = ()) -> dict:
     """Load a checkpoint into ``agent`` (``weights_only=True``); returns its extra entries.
 
-    Refuses a checkpoint of another config or action space, naming the differing fields.
+    Refuses a checkpoint of another config or action space, naming the differing fields, except
+    those in ``may_differ`` (e.g. ``"transformer.memory_length"``: [DwT]'s warm start of a
+    memory-40 model from a memory-1 one; the weights have the same shapes).
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
     if not os.path.exists(path):
         raise FileNotFoundError(f"no checkpoint at {path!r}")
     data = torch.load(path, map_location=agent.device, weights_only=True)
-    diffs = config_diff(data["config"], config_dict(agent.config))
+    diffs = [d for d in config_diff(data["config"], config_dict(agent.config))
+             if d.split(":")[0] not in may_differ]
     if repr(agent.action_space) != data["action_space"]:
         diffs.append(f"action_space: {data['action_space']} -> {agent.action_space!r}")
     if diffs:

@@ -30,6 +30,7 @@ from minidreamer.agent import AgentConfig
 from minidreamer.planner import PlannerConfig
 from minidreamer.rssm import RSSMConfig
 from minidreamer.run import RunConfig
+from minidreamer.transformer import TransformerConfig
 from minidreamer.world_model import WorldModelConfig
 
 ENV_VAR = "MINIDREAMER_PRESET"
@@ -100,9 +101,15 @@ def tiny() -> Preset:
         world_model=WorldModelConfig(cnn_depth=4, mlp_units=16, mlp_layers=1, num_bins=31),
         rssm=RSSMConfig(deter_size=16, stoch_vars=2, stoch_classes=4, hidden=16),
         planner=PlannerConfig(horizon=3, candidates=8, elites=2, iterations=1))
+    # The transformer core (notebook 04) has 2 layers and a window shorter than seq_len, so
+    # stacking, the window and episode resets inside a segment are all exercised.
     agent = AgentConfig(WorldModelConfig(cnn_depth=4, mlp_units=16, mlp_layers=1, num_bins=31),
                         RSSMConfig(deter_size=16, stoch_vars=2, stoch_classes=4, hidden=16),
-                        ActorCriticConfig(imag_horizon=4, units=16, layers=1, num_bins=31))
+                        ActorCriticConfig(imag_horizon=4, units=16, layers=1, num_bins=31),
+                        TransformerConfig(layers=2, heads=2, head_size=8, inner=32,
+                                          memory_length=4, position_buckets=8,
+                                          position_max_distance=16, stoch_vars=2,
+                                          stoch_classes=4, hidden=16))
     run = RunConfig(size=16, num_envs=2, steps=120, prefill=40, train_ratio=16, batch_size=4,
                     seq_len=8, eval_every=60, eval_episodes=2, final_eval_episodes=4,
                     checkpoint_every=120)
@@ -129,9 +136,15 @@ def small() -> Preset:
     # (train_ratio 32 with 16x16 batches), learning rates 1e-3 / 3e-4.
     # CNN depth 8, not 16: in a probe on Catch the image loss fell as fast per update at 8 as at
     # 16, and an update took 0.14 s instead of 0.18 s.
+    # The transformer core: [DwT]'s layout at half the depth and width (E = 128 like the GRU's
+    # D), the window as long as the replayed segments; no dropout, since the world model is
+    # never switched to eval mode and dropout would also shake the agent's acting and dreams.
     agent = AgentConfig(WorldModelConfig(cnn_depth=8, mlp_units=128, lr=1e-3),
                         RSSMConfig(deter_size=128, stoch_vars=8, stoch_classes=8, hidden=128),
-                        ActorCriticConfig(units=128, actor_lr=3e-4, critic_lr=3e-4))
+                        ActorCriticConfig(units=128, actor_lr=3e-4, critic_lr=3e-4),
+                        TransformerConfig(layers=2, heads=4, head_size=32, inner=512, dropout=0.0,
+                                          memory_length=16, stoch_vars=8, stoch_classes=8,
+                                          hidden=128))
     catch = RunConfig(size=32, num_envs=4, steps=12_000, prefill=1000, train_ratio=32,
                       batch_size=16, seq_len=16, replay_capacity=50_000, eval_every=1000,
                       eval_episodes=20, checkpoint_every=2000)

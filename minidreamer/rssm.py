@@ -173,8 +173,11 @@ class RSSM(nn.Module):
         return State(deter, dist.sample() if sample else dist.mode(), dist.logits)
 
     def obs_step(self, state: State, action: torch.Tensor, embed: torch.Tensor,
-                 is_first: torch.Tensor) -> tuple[State, State]:
+                 is_first: torch.Tensor, observed=None) -> tuple[State, State]:
         """One filtering step: reset where ``is_first``, predict (prior), then correct (posterior).
+
+        ``observed`` (the blackout flags) is accepted and ignored: the GRU reads blank frames as
+        they are (``transformer.py`` has other strategies).
 
         Shapes: action ``(B, A)``, embed ``(B, E)``, is_first ``(B,)`` ->
         (post, prior), each ``(B, ...)``.
@@ -196,10 +199,11 @@ class RSSM(nn.Module):
         return state, torch.where(first, torch.zeros_like(action), action)
 
     def observe(self, embed: torch.Tensor, action: torch.Tensor, is_first: torch.Tensor,
-                state: State | None = None) -> tuple[State, State]:
+                state: State | None = None, observed=None) -> tuple[State, State]:
         """Filter a replayed sequence: posterior and prior states at every step.
 
         ``action[:, t]`` is the action taken *after* frame t, so step t is fed ``action[:, t-1]``.
+        ``observed`` is ignored, as in ``obs_step``.
 
         Shapes: embed ``(B, T, E)``, action ``(B, T, A)``, is_first ``(B, T)`` bool ->
         post, prior with tensors ``(B, T, ...)``.

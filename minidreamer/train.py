@@ -90,9 +90,12 @@ def collect(env, replay: Replay, steps: int, policy=None, seed: int | None = Non
 def batch_to_torch(batch: dict[str, np.ndarray], device="cpu") -> dict[str, torch.Tensor]:
     """The replay's numpy batch as tensors (frames stay uint8 until the model preprocesses them).
 
+    An ``observed`` entry (the blackout flags, notebook 04) comes along when the batch has one.
+
     Introduced in: notebooks/02_rssm.ipynb
     """
     keys = ("obs", "action", "reward", "is_first", "is_terminal")
+    keys += ("observed",) if "observed" in batch else ()
     return {k: torch.as_tensor(batch[k], device=device) for k in keys}
 
 

@@ -6,9 +6,10 @@
     reward       r_hat_t ~ twohot(rew(h_t, z_t))        over symlog values
     continue     c_hat_t ~ Bernoulli(cont(h_t, z_t))    0 after a terminal step
 
-The dynamics core is an argument: anything with the RSSM's ``observe`` / ``img_step`` /
-``imagine`` / ``initial`` and states with ``features()`` and ``logits`` fits (notebook 04 plugs a
-transformer into the same slot).
+The dynamics core is chosen by ``WorldModelConfig.dynamics``: ``"gru"`` (the RSSM, the default)
+or ``"transformer"`` (``transformer.py``, notebook 04). Anything with the RSSM's ``observe`` /
+``img_step`` / ``imagine`` / ``initial`` and states with ``features()`` and ``logits`` fits, and
+can also be passed in as ``dynamics``.
 
 The loss [DV3 Eq. 4-5], each term averaged over the batch and the sequence:
 
@@ -19,6 +20,7 @@ The loss [DV3 Eq. 4-5], each term averaged over the batch and the sequence:
 References:
     [DV3] Hafner et al., "Mastering Diverse Domains through World Models", arXiv:2301.04104v1.
     [Pacman] the student report in shared/papers (003): the decoder ablation.
+    [DwT] Zeng et al., "Dreaming with Transformers", AAAI 2022 workshop (shared/papers 000).
 
 Introduced in: notebooks/02_rssm.ipynb
 """
@@ -35,6 +37,9 @@ from minidreamer.distributions import (kl_balance, symexp, symlog, twohot_bins, 
                                        twohot_mean)
 from minidreamer.nn import MLP, ConvDecoder, ConvEncoder
 from minidreamer.rssm import RSSM, RSSMConfig
+from minidreamer.transformer import TransformerConfig, TransformerDynamics
+
+DYNAMICS = ("gru", "transformer")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,8 +60,12 @@ class WorldModelConfig:
     decoder: bool = True  # False: pixels stop shaping the latent (the [Pacman] ablation), see below
     lr: float = 1e-4  # Adam; [DV3] 1e-4 (the calibration on Catch found 1e-3 twice as fast)
     grad_clip: float = 1000.0  # global norm; [DV3] 1000
+    dynamics: str = "gru"  # the core: "gru" (RSSM, [DV3]) or "transformer" ([DwT], notebook 04)
 
     def __post_init__(self):
+        if self.dynamics not in DYNAMICS:
+            raise ValueError(f"WorldModelConfig.dynamics must be one of 'gru', 'transformer'; "
+                             f"got {self.dynamics!r}")
         if not 2 <= self.num_bins <= 4096:
             raise ValueError(f"WorldModelConfig.num_bins must be in 2..4096, got {self.num_bins}")
 
@@ -70,7 +79,8 @@ class WorldModel(nn.Module):
     """
 
     def __init__(self, config: WorldModelConfig, obs_shape: tuple[int, ...], action_size: int,
-                 rssm: RSSMConfig = RSSMConfig(), dynamics: nn.Module | None = None):
+                 rssm: RSSMConfig = RSSMConfig(), dynamics: nn.Module | None = None,
+                 transformer: TransformerConfig = TransformerConfig()):
         super().__init__()
         self.config, self.obs_shape, self.action_size = config, tuple(obs_shape), action_size
         c = config
@@ -80,6 +90,8 @@ class WorldModel(nn.Module):
             self.encoder = ConvEncoder(channels, size, c.cnn_depth)
         else:
             self.encoder = MLP(self.obs_shape[0], None, c.mlp_units, c.mlp_layers)
+        if dynamics is None and c.dynamics == "transformer":
+            dynamics = TransformerDynamics(transformer, self.encoder.out_size, action_size)
         self.dynamics = dynamics or RSSM(rssm, self.encoder.out_size, action_size)
         feat = self.dynamics.config.feature_size
         if self.image:
@@ -122,11 +134,14 @@ class WorldModel(nn.Module):
                              f"(one-hot for discrete actions), got shape {tuple(action.shape)}")
 
 
-def world_model_loss(model: WorldModel, obs, action, reward, is_first, is_terminal):
+def world_model_loss(model: WorldModel, obs, action, reward, is_first, is_terminal,
+                     observed=None):
     """The world-model loss of one replayed batch, its terms, and the posterior states.
 
     Shapes: obs ``(B, T, *obs_shape)``, action ``(B, T, A)``, reward / is_first / is_terminal
-    ``(B, T)``. Returns ``(loss, terms, post)``: the scalar loss, each term as a scalar tensor
+    ``(B, T)``; ``observed`` ``(B, T)`` bool, optional: False on blanked frames (the
+    ``envs.Blackout`` flags), for the transformer's blackout strategies (the GRU ignores it).
+    Returns ``(loss, terms, post)``: the scalar loss, each term as a scalar tensor
     (still in the graph, so a test can ask which parameters a term reaches), the posteriors.
 
     Introduced in: notebooks/02_rssm.ipynb
@@ -135,7 +150,7 @@ def world_model_loss(model: WorldModel, obs, action, reward, is_first, is_termin
     model.check_action(action)
     x = model.preprocess(obs)
     embed = model.encoder(x)  # (B, T, *obs) -> (B, T, E)
-    post, prior = model.dynamics.observe(embed, action, is_first)
+    post, prior = model.dynamics.observe(embed, action, is_first, observed=observed)
     feat = post.features()  # (B, T, F)
     terms = {}
     # [DV3] L_image = -ln N(x; x_hat, 1) = 1/2 sum (x - x_hat)^2 + const, summed over pixels.
