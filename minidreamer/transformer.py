@@ -21,15 +21,19 @@ every layer, in training and in imagination alike. Stacked, the output at t can 
 back to t - L(M-1), as Transformer-XL's memory reaches further with depth; M = 1 is Markov,
 h_t from (z_{t-1}, a_{t-1}) alone ([DwT]'s "Transformer-1").
 
-Each layer is GTrXL's [GTrXL Sec. 3]: layer norm on the sub-layer inputs, and a GRU-type gate
-in place of each residual sum, its bias b_g making every layer start near the identity.
-Positions enter as a learned bias on the attention logits by the (clipped, log-bucketed)
-distance between query and key [T5]; no parameter's shape depends on M, so a model trained at
-M = 1 loads at M = 40 (the [DwT] warm start).
+Each layer is GTrXL's [GTrXL Sec. 3] (``gtrxl.py``): layer norm on the sub-layer inputs, and a
+GRU-type gate in place of each residual sum, its bias b_g making every layer start near the
+identity. Positions enter as a learned bias on the attention logits by the (clipped,
+log-bucketed) distance between query and key [T5]; no parameter's shape depends on M, so a model
+trained at M = 1 loads at M = 40 (the [DwT] warm start). Distances have no maximum: beyond
+``position_max_distance`` they share the last bucket, so any context length is accepted.
 
 A state carries a **key/value cache**: per layer, the keys and values of its last M-1 tokens.
 ``img_step`` computes one token's query, key and value per layer and attends to cache + itself,
-one token's work instead of the whole context's.
+one token's work instead of the whole context's. ``observe`` hands back every step's cache (a
+view of the pass's keys, copied only when the agent flattens it), so the actor-critic can dream
+from every replayed step; the agent's acting state carries its cache from one env step to the
+next, and ``obs_step`` empties it, env by env, where ``is_first``.
 
 References:
     [DwT] Zeng et al., "Dreaming with Transformers", AAAI 2022 workshop (shared/papers 000):
@@ -37,7 +41,6 @@ References:
     [GTrXL] Parisotto et al., "Stabilizing Transformers for RL", arXiv:1910.06764.
     [TransDreamer] Chen et al., arXiv:2202.09481.   [STORM] Zhang et al., arXiv:2310.09615.
     [T5] Raffel et al., arXiv:1910.10683 (relative position buckets).
-    [Vaswani] Vaswani et al., "Attention Is All You Need", arXiv:1706.03762.
     [DV3] Hafner et al., arXiv:2301.04104v1 (latents, unimix, learned initial state).
 
 Introduced in: notebooks/04_transformer.ipynb
@@ -46,6 +49,7 @@ Introduced in: notebooks/04_transformer.ipynb
 from __future__ import annotations
 
 import dataclasses
+
 import torch
 from torch import nn
 
@@ -62,9 +66,10 @@ class TransformerConfig:
 
     ``blackout`` says what to do with frames the ``observed`` flags mark as blank:
     ``"raw"`` feeds them as they are (the [DwT] set-up); ``"prior"`` uses the prior in place of
-    the posterior there (z from p(z | h), so those steps run one by one); ``"mask"`` hides their
-    tokens: other steps' queries do not attend to them, and their own z is zeroed (the action
-    stays in the token for that one step, but is lost to later steps).
+    the posterior there (z from p(z | h), so a batch with blank frames is filtered step by step);
+    ``"mask"`` hides their tokens: other steps' queries do not attend to them, and their own z is
+    zeroed (the action stays in the token for that step, but is lost to later steps).
+    NOTE: a string switch, not STYLE.md's two methods or a bool: there are three strategies.
 
     Introduced in: notebooks/04_transformer.ipynb
     """
