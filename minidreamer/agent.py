@@ -152,7 +152,7 @@ def config_from_dict(data: dict) -> AgentConfig:
     """
     return AgentConfig(WorldModelConfig(**data["world_model"]), RSSMConfig(**data["rssm"]),
                        ActorCriticConfig(**data["actor_critic"]),
-                       TransformerConfig(**data["transformer"]))
+                       TransformerConfig(**data.get("transformer", {})))  # none before #6
 
 
 def config_diff(saved: dict, current: dict, prefix: str = "") -> list[str]:
