@@ -32,8 +32,9 @@ import numpy as np
 import torch
 
 from minidreamer.agent import config_diff
-from minidreamer.controller import ControllerConfig, evolve, input_size, to_discrete
-from minidreamer.dream import LatentGameEnv, dream_returns, one_hot, play
+from minidreamer.controller import (ControllerConfig, controller_inputs, evolve, input_size,
+                                    linear_actions, to_discrete)
+from minidreamer.dream import dream_returns, one_hot
 from minidreamer.envs import make_env
 from minidreamer.mdnrnn import MDNRNN, MDNRNNConfig, mdnrnn_loss
 from minidreamer.vae import VAE, VAEConfig, sample_latent, vae_loss
@@ -272,6 +273,49 @@ def train_mdnrnn(run: WorldModelsRun, out: str, data: dict, latents: dict, seed:
     return model.eval(), history
 
 
+@torch.no_grad()
+def score_real(run: WorldModelsRun, vae: VAE, rnn: MDNRNN, config: ControllerConfig,
+               params: np.ndarray, episodes: int, seed: int = 0, envs: int = 8,
+               progress: bool = True) -> np.ndarray:
+    """Real-game returns of controller ``params``: ``LatentGameEnv``'s loop, ``envs`` at a time.
+
+    Each game steps on its own, but V's encoding, C and M's step run once for all games, which
+    is most of the cost of a step (``benchmarks/dream.py``). Episode i is seeded ``seed + i``.
+
+    Introduced in: notebooks/01_world_models.ipynb
+    """
+    from tqdm.auto import tqdm
+
+    g = torch.Generator().manual_seed(seed)
+    games = [make_game(run) for _ in range(min(envs, episodes))]
+    frames = np.stack([game.reset(seed=seed + i)[0] for i, game in enumerate(games)])
+    episode_of = list(range(len(games)))  # which episode each game is playing
+    next_episode, returns = len(games), np.zeros(episodes)
+    state, theta = rnn.initial(len(games)), torch.as_tensor(params, dtype=torch.float32)[None]
+    bar = tqdm(total=episodes, desc="real game", disable=not progress, leave=False)
+    while any(e is not None for e in episode_of):
+        z = sample_latent(*vae.encode(torch.from_numpy(frames)), g)  # (N, Z)
+        x = controller_inputs(config, z, state.h, state.c)
+        a = to_discrete(linear_actions(theta.expand(len(games), -1), x))  # (N,)
+        _, state = rnn(z[:, None], one_hot(a)[:, None], state)
+        for i, game in enumerate(games):
+            if episode_of[i] is None:
+                continue
+            frames[i], reward, terminated, truncated, _ = game.step(int(a[i]))
+            returns[episode_of[i]] += reward
+            if terminated or truncated:
+                bar.update()
+                episode_of[i] = next_episode if next_episode < episodes else None
+                if episode_of[i] is not None:
+                    frames[i] = game.reset(seed=seed + next_episode)[0]
+                    next_episode += 1
+                state.h[i], state.c[i] = 0.0, 0.0  # a new episode starts from M's zero state
+    for game in games:
+        game.close()
+    bar.close()
+    return returns
+
+
 def start_states(data: dict, latents: dict) -> tuple[torch.Tensor, torch.Tensor]:
     """(mu, logvar) of every episode's first frame: where dreams begin [WM code].
 
@@ -309,8 +353,8 @@ def evolve_and_score(run: WorldModelsRun, out: str, vae: VAE, rnn: MDNRNN,
                 input_size(config, run.vae.z_size, run.rnn.hidden) + 1, config, seed, progress)
     t1 = time.time()
     dream = dream_returns(rnn, config, ev.params[None], run.eval_episodes, starts, seed + 7)[0]
-    real = play(LatentGameEnv(make_game(run), vae, rnn), config, ev.params, run.eval_episodes,
-                run.vae.z_size, seed=10_000 + seed, progress=progress)
+    real = score_real(run, vae, rnn, config, ev.params, run.eval_episodes, 10_000 + seed,
+                      progress=progress)
     keys = ("generation", "best", "mean", "worst", "sigma")
     result = {"params": ev.params, "dream": dream, "real": real,
               "history": np.array([[h[k] for k in keys] for h in ev.history]),

@@ -10,7 +10,7 @@ import torch
 from minidreamer import presets
 from minidreamer import worldmodels as W
 from minidreamer.controller import LEFT, RIGHT, STAY, ControllerConfig, evolve, to_discrete
-from minidreamer.dream import DreamEnv, dream_returns, play
+from minidreamer.dream import DreamEnv, LatentGameEnv, dream_returns, play
 from minidreamer.mdnrnn import MDNOutput, MDNRNN, MDNRNNConfig, mdn_nll, mdnrnn_loss, sample_mdn
 from minidreamer.vae import VAE, VAEConfig, gaussian_kl, vae_loss
 
@@ -136,6 +136,7 @@ def test_batched_dreams_match_the_dream_env_when_deterministic():
     env = DreamEnv(vae, rnn, (starts[0][:1], starts[1][:1]), temperature=0.0, max_steps=40)
     single = [play(env, config, p, 1, 4, progress=False)[0] for p in params]
     np.testing.assert_array_equal(batched, single)
+    assert batched.max() < run.max_steps and len(set(batched)) > 1  # real deaths, not the cap
     assert env.render().shape == (64, 64, 3)
 
 
@@ -176,3 +177,18 @@ def test_training_resumes_and_refuses_another_config(tmp_path):
     other = dataclasses.replace(run, vae=dataclasses.replace(run.vae, z_size=5))
     with pytest.raises(ValueError, match="z_size: 8 -> 5"):
         W.train_vae(other, str(tmp_path), data, progress=False)
+
+
+def test_batched_real_scoring_matches_the_one_env_loop():
+    """With C's weights at zero its move ignores what it sees, so both loops play the same games."""
+    run = dataclasses.replace(presets.load_preset("tiny").worldmodels, max_steps=1000)
+    torch.manual_seed(0)
+    vae, rnn = VAE(run.vae).eval(), MDNRNN(run.rnn, run.vae.z_size, 3).eval()
+    config = run.controller
+    params = np.zeros(run.vae.z_size + 2 * run.rnn.hidden + 1)
+    params[-1] = -2.0  # tanh(-2) < -1/3: always strafe left
+    batched = W.score_real(run, vae, rnn, config, params, 3, seed=5, envs=2, progress=False)
+    env = LatentGameEnv(W.make_game(run), vae, rnn)
+    single = play(env, config, params, 3, run.vae.z_size, seed=5, progress=False)
+    np.testing.assert_array_equal(batched, single)
+    assert batched.max() < run.max_steps and len(set(batched)) > 1  # real deaths, not the cap
