@@ -52,7 +52,7 @@ class MDNRNNConfig:
     lr: float = 1e-3  # Adam; [WM code] 1e-3
     grad_clip: float = 1.0  # per-element gradient clip; [WM code] 1.0
     batch_size: int = 100  # sequences per update; [WM code] 100
-    seq_len: int = 100  # steps per training sequence; NOTE(vs paper): 1000 in [WM code]
+    seq_len: int = 1000  # steps per sequence, from an episode's start; [WM code] 1000
 
     def __post_init__(self):
         for name in ("hidden", "mixtures", "batch_size", "seq_len"):

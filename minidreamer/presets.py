@@ -165,12 +165,14 @@ def small() -> Preset:
                                 eval_episodes=3, checkpoint_every=10_000, replay_capacity=100_000)
     dreamer = {"minidreamer/*": DreamerRun(agent, catch), "minidreamer/Road-v0":
                DreamerRun(agent, road), "ALE/*": DreamerRun(agent, atari)}
-    # World Models on 2 cores (notebook 01): a fifth of the paper's data, V at half width and
-    # M at half the paper's units, CMA-ES with half its population.
+    # World Models on 2 cores (notebook 01): 4% of the paper's rollouts, V at half width for 2
+    # epochs (not 10), M at half the paper's units on each episode's first 500 steps, CMA-ES at
+    # half the paper's population for a few dozen generations (not ~1500).
     worldmodels = WorldModelsRun(
-        VAEConfig(z_size=32, depth=16, lr=1e-3), MDNRNNConfig(hidden=256, batch_size=32),
-        ControllerConfig(popsize=32, dreams=16, generations=40, temperature=1.15),
-        episodes=400, vae_epochs=1.0, rnn_steps=1000)
+        VAEConfig(z_size=32, depth=16, lr=1e-3),
+        MDNRNNConfig(hidden=256, batch_size=16, seq_len=500),
+        ControllerConfig(popsize=32, dreams=16, generations=20, temperature=1.15),
+        episodes=400, vae_epochs=2.0, rnn_steps=600)
     return Preset("small", image_size=32, atari_size=64, baseline_episodes=1000,
                   atari_baseline_episodes=100, worldmodels=worldmodels, planning=planning,
                   dreamer=dreamer)

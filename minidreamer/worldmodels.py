@@ -235,21 +235,23 @@ def encode(model: VAE, data: dict, out: str, batch: int = 1000) -> dict:
 
 
 def sequence_batch(data: dict, latents: dict, config: MDNRNNConfig, g: torch.Generator):
-    """B sequences of T steps inside episodes; z resampled from (mu, sigma) each time [WM].
+    """B episodes from their first step, up to T steps each; z resampled from (mu, sigma) [WM].
 
-    Shorter episodes are padded at the end and masked. Shapes: ``z (B, T, Z)``,
-    ``action (B, T, 3)``, ``done, mask (B, T)``.
+    Every sequence starts where its episode starts, because what kills the player is not in
+    one frame: Take Cover's health falls with each hit, and only an LSTM that has seen the whole
+    episode from its start can count the hits. Shorter episodes are padded and masked, and the
+    batch is cut to its longest episode. Shapes: ``z (B, T, Z)``, ``action (B, T, 3)``,
+    ``done, mask (B, T)``.
 
     Introduced in: notebooks/01_world_models.ipynb
     """
-    B, T = config.batch_size, config.seq_len
+    B = config.batch_size
     lengths = torch.as_tensor(data["lengths"])
     episode = torch.randint(len(lengths), (B,), generator=g)
-    room = (lengths[episode] - T).clamp(min=0)
-    start = torch.as_tensor(data["starts"])[episode] + (torch.rand(B, generator=g) *
-                                                        (room + 1)).long()
+    T = int(min(config.seq_len, lengths[episode].max()))
+    start = torch.as_tensor(data["starts"])[episode]  # (B,)
     idx = start[:, None] + torch.arange(T)  # (B, T)
-    end = torch.as_tensor(data["starts"])[episode] + lengths[episode]  # (B,)
+    end = start + lengths[episode]  # (B,)
     mask = idx < end[:, None]
     idx = torch.minimum(idx, end[:, None] - 1)
     mu, logvar = torch.from_numpy(latents["mu"])[idx], torch.from_numpy(latents["logvar"])[idx]

@@ -127,16 +127,21 @@ def test_discrete_actions_follow_the_thresholds_and_the_button_map():
 def test_batched_dreams_match_the_dream_env_when_deterministic():
     torch.manual_seed(0)
     vae, rnn = VAE(VAEConfig(z_size=4, depth=4)), MDNRNN(MDNRNNConfig(hidden=8), 4, 3)
-    with torch.no_grad():  # a done head that fires once the latent drifts far enough
-        rnn.head.bias[0] = -1.0
-    starts = (torch.randn(3, 4), torch.full((3, 4), -math.inf))  # sigma 0: z0 = mu exactly
+    starts = (torch.randn(1, 4), torch.full((1, 4), -math.inf))  # sigma 0: z0 = mu exactly
     config = ControllerConfig(temperature=0.0, max_steps=40, use_c=False)
-    params = np.random.default_rng(0).normal(0, 1, (3, 4 + 8 + 1))
-    batched = dream_returns(rnn, config, params, 1, (starts[0][:1], starts[1][:1]))[:, 0]
-    env = DreamEnv(vae, rnn, (starts[0][:1], starts[1][:1]), temperature=0.0, max_steps=40)
+    params = np.random.default_rng(0).normal(0, 1, (8, 4 + 8 + 1))
+    with torch.no_grad():  # a done head whose threshold some controllers' dreams cross
+        rnn.head.weight[0] *= 10
+        rnn.lstm.weight_ih_l0[:, 4:] *= 10  # the action moves h, so controllers' dreams differ
+        for bias in np.linspace(-2, 2, 161):
+            rnn.head.bias[0] = float(bias)
+            batched = dream_returns(rnn, config, params, 1, starts)[:, 0]
+            if len(set(batched)) > 2:
+                break
+    assert len(set(batched)) > 2, batched  # dreams of different lengths, not all at the cap
+    env = DreamEnv(vae, rnn, starts, temperature=0.0, max_steps=40)
     single = [play(env, config, p, 1, 4, progress=False)[0] for p in params]
     np.testing.assert_array_equal(batched, single)
-    assert batched.max() < run.max_steps and len(set(batched)) > 1  # real deaths, not the cap
     assert env.render().shape == (64, 64, 3)
 
 
