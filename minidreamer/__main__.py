@@ -53,6 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     wm.add_argument("--temperatures", type=float, nargs="+", default=None,
                     help="dream temperatures to evolve C at (default: the preset's)")
     wm.add_argument("--z-only", action="store_true", help="C sees z only (the ablation)")
+    wm.add_argument("--generations", type=int, default=None,
+                    help="CMA-ES generations per controller (default: the preset's)")
     wm.add_argument("--eval-episodes", type=int, default=None,
                     help="real episodes per controller (default: the preset's, 100)")
     wm.add_argument("--table", default=None, help="CSV to write the temperature table to "
@@ -86,20 +88,22 @@ def worldmodels(args) -> dict:
     rows = []
     for tau in args.temperatures or [run.controller.temperature]:
         config = dataclasses.replace(run.controller, temperature=tau, use_h=not args.z_only,
-                                     use_c=not args.z_only)
+                                     use_c=not args.z_only,
+                                     generations=args.generations or run.controller.generations)
         r = W.evolve_and_score(run, args.out, vae, rnn, starts, config, args.seed)
         rows.append({"temperature": tau, "inputs": W.controller_tag(config).split("_")[1],
                      "dream_mean": r["dream"].mean(), "dream_std": r["dream"].std(),
                      "real_mean": r["real"].mean(), "real_std": r["real"].std(),
                      "episodes": len(r["real"]), "generations": len(r["history"]),
                      "evolve_s": float(r["evolve_s"]), "real_s": float(r["real_s"])})
-        print(json.dumps({k: round(float(v), 1) if k != "inputs" else v
+        print(json.dumps({k: v if k in ("inputs", "temperature") else round(float(v), 1)
                           for k, v in rows[-1].items()}), flush=True)
     table = args.table or os.path.join(args.out, "temperatures.csv")
     with open(table, "w", newline="") as f:
         f.write(f"# python -m minidreamer worldmodels --preset {preset.name} "
                 f"--temperatures {' '.join(str(r['temperature']) for r in rows)}"
-                f"{' --z-only' if args.z_only else ''} (this call: "
+                f"{' --z-only' if args.z_only else ''}"
+                f"{f' --generations {args.generations}' if args.generations else ''} (this call: "
                 f"{time.time() - start:.0f} s; stages found in --out were reused)\n")
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()

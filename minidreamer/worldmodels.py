@@ -328,12 +328,12 @@ def start_states(data: dict, latents: dict) -> tuple[torch.Tensor, torch.Tensor]
 
 
 def controller_tag(config: ControllerConfig) -> str:
-    """The file tag of a controller: its temperature and inputs, e.g. ``tau1.15_zch``.
+    """The file tag of a controller: temperature, inputs, generations, e.g. ``tau1.15_zch_g20``.
 
     Introduced in: notebooks/01_world_models.ipynb
     """
     inputs = "z" + ("c" if config.use_c else "") + ("h" if config.use_h else "")
-    return f"tau{config.temperature:g}_{inputs}"
+    return f"tau{config.temperature:g}_{inputs}_g{config.generations}"
 
 
 def evolve_and_score(run: WorldModelsRun, out: str, vae: VAE, rnn: MDNRNN,

@@ -41,5 +41,5 @@ def test_worldmodels_command_writes_the_temperature_table(tmp_path, capsys):
     assert lines[0].startswith("# python -m minidreamer worldmodels --preset tiny")
     assert lines[1].startswith("temperature,inputs,dream_mean")
     assert [row.split(",")[:2] for row in lines[2:]] == [["0.5", "zch"], ["1.2", "zch"]]
-    assert {"vae.pt", "mdnrnn.pt", "latents.npz", "controller_tau0.5_zch.npz"} <= set(
+    assert {"vae.pt", "mdnrnn.pt", "latents.npz", "controller_tau0.5_zch_g2.npz"} <= set(
         os.listdir(out))
