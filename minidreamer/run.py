@@ -93,13 +93,14 @@ def evaluate(agent: Dreamer, run: RunConfig, episodes: int, greedy: bool,
     saved = agent.state, agent.prev_action
     agent.reset_state()
     obs, _ = envs.reset(seed=seed)
-    first, running = np.ones(n, bool), np.zeros(n)
+    first, done, running = np.ones(n, bool), np.zeros(n, bool), np.zeros(n)
     results: list[list[float]] = [[] for _ in range(n)]
     while any(len(r) < q for r, q in zip(results, quota)):
         obs, reward, terminated, truncated, _ = envs.step(agent.act(obs, first, greedy))
         running += reward
-        first = terminated | truncated
-        for i in np.flatnonzero(first):
+        # as in training: the frame after an episode's last one is the reset frame, the first
+        first, done = done, terminated | truncated
+        for i in np.flatnonzero(done):
             if len(results[i]) < quota[i]:
                 results[i].append(running[i])
             running[i] = 0.0

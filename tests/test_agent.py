@@ -108,3 +108,26 @@ def test_tiny_training_run_end_to_end_and_resume(tmp_path):
     again = Dreamer(TINY, env.observation_space, env.action_space)
     summary = train_agent(again, longer, out, progress=False)  # resumes at 200
     assert summary["steps"] == 300 and list(read_metrics(out)["step"]) == [100, 200, 300]
+
+
+def test_evaluation_resets_the_state_on_reset_frames():
+    """``first`` reaches the agent on each reset frame (gymnasium's autoreset step), as in training."""
+    from minidreamer.run import evaluate
+
+    class Recorder:
+        state = prev_action = None
+        flags = []
+
+        def reset_state(self):
+            pass
+
+        def act(self, obs, first, greedy=False):
+            self.flags.append(first.copy())
+            return np.zeros(len(first), dtype=np.int64)
+
+    agent = Recorder()
+    returns = evaluate(agent, RunConfig(env_id="minidreamer/Catch-v0", size=16), 30, greedy=True)
+    flags = np.array(agent.flags)  # (calls, 10 envs), 3 episodes each
+    # Catch of the default 10 rows: 9 steps an episode, then the step that returns the reset frame
+    assert len(returns) == 30 and len(flags) >= 27
+    assert flags[:, 0].nonzero()[0].tolist() == [0, 10, 20]
