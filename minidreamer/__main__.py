@@ -100,8 +100,8 @@ def worldmodels(args) -> dict:
                           for k, v in rows[-1].items()}), flush=True)
     table = args.table or os.path.join(args.out, "temperatures.csv")
     with open(table, "w", newline="") as f:
-        f.write(f"# python -m minidreamer worldmodels --preset {preset.name} "
-                f"--temperatures {' '.join(str(r['temperature']) for r in rows)}"
+        f.write(f"# python -m minidreamer worldmodels --preset {preset.name} --out {args.out} "
+                f"--table {table} --temperatures {' '.join(str(r['temperature']) for r in rows)}"
                 f"{' --z-only' if args.z_only else ''}"
                 f"{f' --generations {args.generations}' if args.generations else ''} (this call: "
                 f"{time.time() - start:.0f} s; stages found in --out were reused)\n")
