@@ -31,6 +31,7 @@ from minidreamer.rssm import RSSMConfig
 from minidreamer.train import batch_to_torch
 from minidreamer.transformer import TransformerConfig, TransformerDynamics
 from minidreamer.world_model import WorldModel, world_model_loss
+from update import fake_batch  # benchmarks/update.py: a replay-shaped batch of random frames
 
 
 def count(module: torch.nn.Module) -> int:
@@ -73,15 +74,6 @@ def imagination(starts: int, horizon: int, M: int = 64):
         return deters
 
     return count(dyn), seconds(cached, 2), seconds(recomputed, 1)
-
-
-def fake_batch(B, T, size, A, rng):
-    is_first = np.zeros((B, T), bool)
-    is_first[:, 0] = True
-    return {"obs": rng.integers(0, 256, (B, T, 1, size, size), dtype=np.uint8),
-            "action": np.eye(A, dtype=np.float32)[rng.integers(0, A, (B, T))],
-            "reward": rng.normal(size=(B, T)).astype(np.float32), "is_first": is_first,
-            "is_terminal": np.zeros((B, T), bool)}
 
 
 def update_seconds(wm: WorldModel, data, updates: int) -> float:

@@ -59,6 +59,14 @@ class WorldModelsRun:
     max_steps: int = 2100  # real and dreamed episode cap; [WM code] 2100
     env_id: str = "VizdoomTakeCover-v1"
 
+    def __post_init__(self):
+        for name in ("episodes", "rnn_steps", "eval_episodes", "max_steps"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"WorldModelsRun.{name} must be a positive int, got {value!r}")
+        if not self.vae_epochs > 0:
+            raise ValueError(f"WorldModelsRun.vae_epochs must be > 0, got {self.vae_epochs!r}")
+
 
 def _save(path: str, **arrays):
     tmp = f"{path}.tmp.npz"  # np.savez adds .npz to names without it

@@ -43,3 +43,11 @@ def test_worldmodels_command_writes_the_temperature_table(tmp_path, capsys):
     assert [row.split(",")[:2] for row in lines[2:]] == [["0.5", "zch"], ["1.2", "zch"]]
     assert {"vae.pt", "mdnrnn.pt", "latents.npz", "controller_tau0.5_zch_g2.npz"} <= set(
         os.listdir(out))
+
+
+def test_worldmodels_bad_flags_are_named(tmp_path):
+    out = str(tmp_path / "wm")
+    with pytest.raises(ValueError, match="eval_episodes must be a positive int, got 0"):
+        main(["worldmodels", "--preset", "tiny", "--out", out, "--eval-episodes", "0"])
+    with pytest.raises(ValueError, match="temperature must be >= 0"):
+        main(["worldmodels", "--preset", "tiny", "--out", out, "--temperatures", "-1"])

@@ -11,7 +11,7 @@ from minidreamer.agent import Dreamer, load_checkpoint, save_checkpoint
 from minidreamer.distributions import OneHotCategorical
 from minidreamer.gtrxl import GatedLayer, GRUGate, attention, distance_bucket
 from minidreamer.transformer import TransformerConfig, TransformerDynamics
-from minidreamer.world_model import WorldModel, WorldModelConfig, open_loop, world_model_loss
+from minidreamer.world_model import WorldModel, WorldModelConfig, world_model_loss
 
 CFG = TransformerConfig(layers=2, heads=2, head_size=4, inner=16, dropout=0.0, memory_length=3,
                         stoch_vars=3, stoch_classes=4, hidden=8)
@@ -279,7 +279,7 @@ def test_checkpoints_refuse_another_core_and_allow_the_warm_start(tmp_path):
 
 
 def test_the_transformer_core_learns_a_deterministic_toy_env():
-    from test_world_model import ring_data  # the RSSM's toy env: a dot moved around a ring
+    from test_world_model import fit_ring  # the RSSM's toy env: a dot moved around a ring
 
     torch.manual_seed(0)
     cfg = WorldModelConfig(mlp_units=64, mlp_layers=1, num_bins=31, lr=3e-3,
@@ -287,17 +287,5 @@ def test_the_transformer_core_learns_a_deterministic_toy_env():
     core = TransformerConfig(layers=1, heads=2, head_size=16, inner=64, dropout=0.0,
                              memory_length=16, stoch_vars=4, stoch_classes=8, hidden=64)
     wm = WorldModel(cfg, (8,), 3, transformer=core)
-    opt = torch.optim.Adam(wm.parameters(), cfg.lr)
-    data = ring_data()
-    for _ in range(300):
-        idx = torch.randint(0, 64, (16,))
-        loss, _, _ = world_model_loss(wm, **{k: v[idx] for k, v in data.items()})
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    test = ring_data(episodes=32, seed=1)
-    pred, _ = open_loop(wm, test["obs"], test["action"], test["is_first"], context=4)
-    truth = test["obs"][:, 4:].argmax(-1)
-    model_acc = (pred.argmax(-1) == truth).float().mean()
-    copy_acc = (test["obs"][:, 3:4].argmax(-1) == truth).float().mean()  # copy the last frame
+    model_acc, copy_acc = fit_ring(wm, cfg.lr)
     assert model_acc > 0.9 and copy_acc < 0.4, (model_acc, copy_acc)

@@ -72,14 +72,11 @@ def ring_data(episodes=64, T=16, n=8, seed=0):
                 is_terminal=torch.zeros(episodes, T, dtype=torch.bool))
 
 
-def test_rssm_learns_a_deterministic_toy_env():
-    torch.manual_seed(0)
-    cfg = WorldModelConfig(mlp_units=64, mlp_layers=1, num_bins=31, lr=3e-3)
-    wm = WorldModel(cfg, (8,), 3, RSSMConfig(deter_size=64, stoch_vars=4, stoch_classes=8,
-                                             hidden=64))
-    opt = torch.optim.Adam(wm.parameters(), cfg.lr)
+def fit_ring(wm, lr, updates=300):
+    """Train ``wm`` on the ring env; open-loop accuracy 12 steps out, and copy-last's."""
+    opt = torch.optim.Adam(wm.parameters(), lr)
     data = ring_data()
-    for i in range(300):
+    for _ in range(updates):
         idx = torch.randint(0, 64, (16,))
         loss, _, _ = world_model_loss(wm, **{k: v[idx] for k, v in data.items()})
         opt.zero_grad()
@@ -90,6 +87,15 @@ def test_rssm_learns_a_deterministic_toy_env():
     truth = test["obs"][:, 4:].argmax(-1)
     model_acc = (pred.argmax(-1) == truth).float().mean()
     copy_acc = (test["obs"][:, 3:4].argmax(-1) == truth).float().mean()  # copy the last frame
+    return model_acc, copy_acc
+
+
+def test_rssm_learns_a_deterministic_toy_env():
+    torch.manual_seed(0)
+    cfg = WorldModelConfig(mlp_units=64, mlp_layers=1, num_bins=31, lr=3e-3)
+    wm = WorldModel(cfg, (8,), 3, RSSMConfig(deter_size=64, stoch_vars=4, stoch_classes=8,
+                                             hidden=64))
+    model_acc, copy_acc = fit_ring(wm, cfg.lr)
     assert model_acc > 0.9 and copy_acc < 0.4, (model_acc, copy_acc)
 
 
