@@ -40,6 +40,16 @@ def build_parser() -> argparse.ArgumentParser:
                        "metrics.csv, config.json")
     train.add_argument("--seed", type=int, default=0, help="seed of envs, replay and torch")
     train.add_argument("--device", default=None, help="cpu or cuda (default: cuda if present)")
+    train.add_argument("--dynamics", choices=("gru", "transformer"), default=None,
+                       help="the world model's core (default: the preset's, gru)")
+    train.add_argument("--memory-length", type=int, default=None,
+                       help="transformer core: tokens each step attends to (default: preset's)")
+    train.add_argument("--blackout-strategy", choices=("raw", "prior", "mask"), default=None,
+                       help="transformer core: what blank frames do (default: raw)")
+    train.add_argument("--blackout", default="none", help="sensor failures: none, fixed:START, "
+                       "random:PROB:MIN:MAX or growing:PROB:WARMUP:STEPS_PER_FRAME:MAX")
+    train.add_argument("--env-arg", action="append", default=[], metavar="KEY=INT",
+                       help="extra env argument, e.g. --env-arg height=8 (repeatable)")
     ev = sub.add_parser("eval", help="score a checkpoint over whole episodes")
     ev.add_argument("--checkpoint", required=True, help="path of a checkpoint.pt")
     ev.add_argument("--episodes", type=int, default=100, help="episodes to play (default 100)")
@@ -111,16 +121,36 @@ def worldmodels(args) -> dict:
     return {"table": table, "rows": len(rows)}
 
 
+def _env_kwargs(pairs: list[str]) -> dict:
+    kwargs = {}
+    for pair in pairs:
+        key, _, value = pair.partition("=")
+        if not key or not value.lstrip("-").isdigit():
+            raise ValueError(f"--env-arg {pair!r}: write KEY=INT, e.g. height=8")
+        kwargs[key] = int(value)
+    return kwargs
+
+
 def _setup(env_id: str, preset_name: str | None, device: str | None, seed: int = 0,
-           steps: int | None = None):
+           steps: int | None = None, core: dict | None = None, run_fields: dict | None = None):
+    """Preset configs for ``env_id`` with the overrides: ``core`` (dynamics, memory_length,
+    blackout strategy; None keeps the preset's) and ``run_fields`` (RunConfig fields)."""
     from minidreamer import presets
     from minidreamer.agent import Dreamer
     from minidreamer.envs import make_env
 
     preset = presets.load_preset(preset_name)
     agent_config, run = preset.dreamer_for(env_id)
-    run = dataclasses.replace(run, env_id=env_id, seed=seed, steps=steps or run.steps)
-    env = make_env(env_id, size=run.size)
+    run = dataclasses.replace(run, **{"env_id": env_id, "seed": seed,
+                                      "steps": steps or run.steps, **(run_fields or {})})
+    core = {k: v for k, v in (core or {}).items() if v is not None}
+    if "dynamics" in core:
+        agent_config = dataclasses.replace(agent_config, world_model=dataclasses.replace(
+            agent_config.world_model, dynamics=core.pop("dynamics")))
+    if core:
+        agent_config = dataclasses.replace(agent_config, transformer=dataclasses.replace(
+            agent_config.transformer, **core))
+    env = make_env(env_id, size=run.size, **run.kwargs_of(0))
     torch.manual_seed(seed)
     agent = Dreamer(agent_config, env.observation_space, env.action_space)
     return preset, agent.to(torch.device(device) if device else presets.device()), run
@@ -137,11 +167,19 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from minidreamer.run import evaluate, train_agent
 
+    from minidreamer.envs import blackout_spec, parse_blackout
+
     if args.command == "train":
-        preset, agent, run = _setup(args.env, args.preset, args.device, args.seed, args.steps)
+        core = {"dynamics": args.dynamics, "memory_length": args.memory_length,
+                "blackout": args.blackout_strategy}
+        fields = {"env_kwargs": _env_kwargs(args.env_arg),
+                  "blackout": parse_blackout(args.blackout)}
+        preset, agent, run = _setup(args.env, args.preset, args.device, args.seed, args.steps,
+                                    core, fields)
         os.makedirs(args.out, exist_ok=True)
+        saved = {**dataclasses.asdict(run), "blackout": blackout_spec(run.blackout)}
         with open(os.path.join(args.out, "config.json"), "w") as f:
-            json.dump({"preset": preset.name, "run": dataclasses.asdict(run)}, f, indent=1)
+            json.dump({"preset": preset.name, "run": saved, "core": core}, f, indent=1)
         summary = train_agent(agent, run, args.out)
         print(json.dumps(summary))
         return 0
@@ -152,8 +190,9 @@ def main(argv: list[str] | None = None) -> int:
         saved = json.load(f)
     from minidreamer.agent import load_checkpoint
 
-    _, agent, run = _setup(saved["run"]["env_id"], saved["preset"], args.device)
-    run = dataclasses.replace(run, **{k: v for k, v in saved["run"].items()})
+    fields = {**saved["run"], "blackout": parse_blackout(saved["run"].get("blackout", "none"))}
+    _, agent, run = _setup(saved["run"]["env_id"], saved["preset"], args.device,
+                           core=saved.get("core"), run_fields=fields)
     load_checkpoint(agent, args.checkpoint)
     returns = evaluate(agent, run, args.episodes, greedy=args.greedy)
     print(json.dumps({"env": run.env_id, "episodes": len(returns), "greedy": args.greedy,

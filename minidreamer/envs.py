@@ -189,6 +189,48 @@ class Blackout(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs):
         return obs, reward, terminated, truncated, info
 
 
+SCHEDULES = {"fixed": (FixedBlackout, "START[:LENGTH]"),
+             "random": (RandomBlackout, "PROB[:MIN_LENGTH:MAX_LENGTH]"),
+             "growing": (GrowingBlackout, "PROB:WARMUP_STEPS:STEPS_PER_FRAME[:MAX_LENGTH]")}
+
+
+def parse_blackout(spec: str) -> FixedBlackout | RandomBlackout | GrowingBlackout | None:
+    """A schedule from a command-line spec: ``none``, ``fixed:1``, ``random:0.1:1:5``, ...
+
+    The fields after the name are the schedule's own, in order (see ``SCHEDULES``).
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+    name, *fields = spec.split(":")
+    if name == "none" and not fields:
+        return None
+    usage = "; ".join(f"{k}:{form}" for k, (_, form) in SCHEDULES.items())
+    if name not in SCHEDULES:
+        raise ValueError(f"blackout {spec!r}: use none or one of {usage}")
+    cls = SCHEDULES[name][0]
+    kinds = [f.type for f in cls.__dataclass_fields__.values()]
+    try:
+        values = [(float if "float" in str(k) else int)(v) for k, v in zip(kinds, fields)]
+        if not 1 <= len(fields) <= len(kinds):
+            raise TypeError
+        return cls(*values)
+    except (TypeError, ValueError) as e:
+        why = str(e) or "wrong number of fields"
+        raise ValueError(f"blackout {spec!r}: {name} takes {SCHEDULES[name][1]} ({why})")
+
+
+def blackout_spec(schedule: FixedBlackout | RandomBlackout | GrowingBlackout | None) -> str:
+    """The inverse of ``parse_blackout`` (a run folder's ``config.json`` stores this string).
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+    if schedule is None:
+        return "none"
+    name = next(k for k, (cls, _) in SCHEDULES.items() if isinstance(schedule, cls))
+    values = [getattr(schedule, f) for f in schedule.__dataclass_fields__]
+    return ":".join([name] + ["" if v is None else str(v) for v in values]).rstrip(":")
+
+
 # ----------------------------------------------------------------------------------------------
 # make_env: one preprocessing path for the three families
 

@@ -92,21 +92,28 @@ class CatchEnv(PixelEnv):
     the bottom row, centred, and moves with ``Discrete(3)``: 0 left, 1 stay, 2 right (stopped by
     the walls). An episode is exactly ``height - 1`` steps. Ball and paddle are 255, the rest 0.
 
+    ``occluded=True`` hides the ball while it falls, as if behind a screen: it is drawn in the
+    reset frame and in the last frame (where it lands, too late to act on), the paddle always.
+    Notebook 04's memory task: the agent must remember the column it saw for ``height - 2``
+    frames. ``info["ball_col"]`` always tells the truth, for plots.
+
     Introduced in: notebooks/00_start_here.ipynb
     """
 
-    def __init__(self, size: int = 32, height: int = 10, width: int = 5, render_mode=None):
+    def __init__(self, size: int = 32, height: int = 10, width: int = 5, render_mode=None,
+                 occluded: bool = False):
         super().__init__(size, render_mode)
         if height < 2 or width < 1:
             raise ValueError(f"height={height}, width={width}: need height >= 2 and width >= 1")
-        self.height, self.width = height, width
+        self.height, self.width, self.occluded = height, width, bool(occluded)
         self.action_space = spaces.Discrete(3)
         self._index = grid_index(height, width, self.size)
         self.ball_row = self.ball_col = self.paddle_col = 0
 
     def _draw(self) -> np.ndarray:
         grid = np.zeros(self.height * self.width, np.uint8)
-        grid[self.ball_row * self.width + self.ball_col] = 255
+        if not self.occluded or self.ball_row in (0, self.height - 1):
+            grid[self.ball_row * self.width + self.ball_col] = 255
         grid[(self.height - 1) * self.width + self.paddle_col] = 255
         return grid[self._index][None]  # (rows*cols,) -> (1, size, size)
 

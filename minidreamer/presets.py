@@ -28,6 +28,8 @@ import torch
 from minidreamer.actor_critic import ActorCriticConfig
 from minidreamer.agent import AgentConfig
 from minidreamer.controller import ControllerConfig
+from minidreamer.envs import GrowingBlackout
+from minidreamer.experiments import TransformerRun
 from minidreamer.mdnrnn import MDNRNNConfig
 from minidreamer.planner import PlannerConfig
 from minidreamer.rssm import RSSMConfig
@@ -85,6 +87,7 @@ class Preset:
     worldmodels: WorldModelsRun  # notebook 01
     planning: PlanningRun  # notebook 02
     dreamer: dict  # env id (or "family/*") -> DreamerRun: notebook 03 and the CLI
+    transformer: TransformerRun  # notebook 04
 
     def dreamer_for(self, env_id: str) -> tuple[AgentConfig, RunConfig]:
         """The agent and run configs for ``env_id``: its own entry, else its family's."""
@@ -126,9 +129,13 @@ def tiny() -> Preset:
                                                                   seq_len=16),
         ControllerConfig(popsize=4, dreams=2, generations=2, final_dreams=4),
         episodes=3, vae_epochs=0.1, rnn_steps=4, eval_episodes=2, max_steps=60)
+    transformer = TransformerRun(agent, run, heights=(3, 5), long_memory=4, warm_steps=60,
+                                 strategy_steps=120, strategy_height=6,
+                                 growing=GrowingBlackout(0.3, warmup_steps=10, steps_per_frame=10,
+                                                         max_length=3), eval_episodes=4)
     return Preset("tiny", image_size=16, atari_size=64, baseline_episodes=5,
                   atari_baseline_episodes=1, worldmodels=worldmodels, planning=planning,
-                  dreamer=dreamer)
+                  dreamer=dreamer, transformer=transformer)
 
 
 def small() -> Preset:
@@ -173,9 +180,22 @@ def small() -> Preset:
         MDNRNNConfig(hidden=256, batch_size=16, seq_len=500),
         ControllerConfig(popsize=32, dreams=16, generations=20, temperature=1.15),
         episodes=400, vae_epochs=2.0, rnn_steps=600)
+    # Notebook 04: a lighter transformer (inner 256) and an 8-step horizon (episodes are <= 9
+    # steps) for its seven runs; the GRU reached 0.66 / 0.18 success at memory 1 / 7 after 6000
+    # steps in the calibration run, still rising.
+    agent04 = dataclasses.replace(
+        agent, actor_critic=dataclasses.replace(agent.actor_critic, imag_horizon=8),
+        transformer=dataclasses.replace(agent.transformer, inner=256))
+    run04 = dataclasses.replace(catch, steps=10_000, prefill=500, eval_every=1000,
+                                eval_episodes=10, checkpoint_every=2000)
+    transformer = TransformerRun(agent04, run04, heights=(3, 5, 7, 9), long_memory=16,
+                                 warm_steps=5000, strategy_steps=6000,
+                                 strategy_height=10, growing=GrowingBlackout(
+                                     0.1, warmup_steps=500, steps_per_frame=100, max_length=8),
+                                 eval_episodes=100)
     return Preset("small", image_size=32, atari_size=64, baseline_episodes=1000,
                   atari_baseline_episodes=100, worldmodels=worldmodels, planning=planning,
-                  dreamer=dreamer)
+                  dreamer=dreamer, transformer=transformer)
 
 
 def paper() -> Preset:
@@ -197,9 +217,15 @@ def paper() -> Preset:
                "ALE/*": DreamerRun(AgentConfig(), run)}
     # [WM] Doom: 10,000 rollouts, z = 64, LSTM 512 with 5 Gaussians, CMA-ES 64 x 16 at tau 1.25.
     worldmodels = WorldModelsRun(VAEConfig(), MDNRNNConfig(), ControllerConfig(generations=300))
+    # [DwT]: 3 layers, 4 heads of 64, inner 1024 (TransformerConfig's defaults), M = 1 and 40
+    transformer = TransformerRun(
+        AgentConfig(), dataclasses.replace(run, num_envs=4, steps=100_000), heights=(5, 10, 20, 40),
+        long_memory=40, warm_steps=50_000, strategy_steps=100_000, strategy_height=20,
+        growing=GrowingBlackout(0.05, warmup_steps=10_000, steps_per_frame=1000, max_length=25),
+        eval_episodes=100)
     return Preset("paper", image_size=64, atari_size=64, baseline_episodes=1000,
                   atari_baseline_episodes=100, worldmodels=worldmodels, planning=planning,
-                  dreamer=dreamer)
+                  dreamer=dreamer, transformer=transformer)
 
 
 PRESETS = {"tiny": tiny, "small": small, "paper": paper}

@@ -32,7 +32,7 @@ import torch
 from tqdm.auto import tqdm
 
 from minidreamer.agent import Dreamer, load_checkpoint, save_checkpoint
-from minidreamer.envs import make_env
+from minidreamer.envs import Blackout, FixedBlackout, GrowingBlackout, RandomBlackout, make_env
 from minidreamer.replay import Replay, ReplayConfig
 from minidreamer.train import encode_action
 
@@ -58,6 +58,10 @@ class RunConfig:
     final_eval_episodes: int = 100  # episodes of the final evaluation (notebook 03, CLI eval)
     checkpoint_every: int = 5000  # env steps between checkpoints
     seed: int = 0
+    # Extra arguments of make_env: one dict for every env, or a tuple of num_envs dicts, one per
+    # env (notebook 04 trains one agent on Catch of several heights side by side).
+    env_kwargs: dict | tuple = dataclasses.field(default_factory=dict)
+    blackout: FixedBlackout | RandomBlackout | GrowingBlackout | None = None  # envs.Blackout
 
     def __post_init__(self):
         for name in ("num_envs", "steps", "batch_size", "seq_len", "eval_every",
@@ -67,36 +71,74 @@ class RunConfig:
         if self.train_ratio <= 0 or self.prefill < 0:
             raise ValueError(f"RunConfig: need train_ratio > 0 and prefill >= 0, got "
                              f"{self.train_ratio}, {self.prefill}")
+        kwargs = self.env_kwargs
+        if not (isinstance(kwargs, dict) or (isinstance(kwargs, (tuple, list)) and len(kwargs)
+                                             == self.num_envs and all(isinstance(k, dict)
+                                                                      for k in kwargs))):
+            raise ValueError(f"RunConfig.env_kwargs must be a dict or {self.num_envs} dicts (one "
+                             f"per env), got {kwargs!r}")
+        if self.blackout is not None and not hasattr(self.blackout, "draw_length"):
+            raise ValueError(f"RunConfig.blackout must be None or a schedule of envs "
+                             f"(FixedBlackout, RandomBlackout, GrowingBlackout), got "
+                             f"{self.blackout!r}")
+
+    def kwargs_of(self, i: int) -> dict:
+        """make_env's extra arguments for env ``i`` (envs beyond num_envs cycle through them)."""
+        kwargs = self.env_kwargs
+        return kwargs if isinstance(kwargs, dict) else kwargs[i % len(kwargs)]
 
 
-def make_envs(run: RunConfig, n: int) -> gymnasium.vector.SyncVectorEnv:
+def make_envs(run: RunConfig, n: int, trained_steps: int = 0) -> gymnasium.vector.SyncVectorEnv:
     """``n`` copies of the run's env in a vector env (autoreset on the step after an end).
+
+    With ``run.blackout`` each env is wrapped in ``envs.Blackout``, its step count set to its
+    share of ``trained_steps`` (so a growing schedule picks up where a resumed run left off, and
+    evaluation sees the blackouts training sees now).
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
-    return gymnasium.vector.SyncVectorEnv([lambda: make_env(run.env_id, size=run.size)] * n)
+    def make(i):
+        env = make_env(run.env_id, size=run.size, **run.kwargs_of(i))
+        if run.blackout is not None:
+            env = Blackout(env, run.blackout)
+            env.total_steps = trained_steps // run.num_envs
+        return env
+
+    return gymnasium.vector.SyncVectorEnv([lambda i=i: make(i) for i in range(n)])
+
+
+def observed_flags(run: RunConfig, info: dict, n: int) -> np.ndarray | None:
+    """The ``Blackout`` flags of a vector env's step (None without blackouts), shape ``(n,)``.
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+    if run.blackout is None:
+        return None
+    return np.asarray(info["observed"], bool).reshape(n)
 
 
 @torch.no_grad()
 def evaluate(agent: Dreamer, run: RunConfig, episodes: int, greedy: bool,
-             seed: int = 10_000) -> np.ndarray:
+             seed: int = 10_000, trained_steps: int = 0) -> np.ndarray:
     """Returns of ``episodes`` whole episodes, played by ``min(episodes, 10)`` envs at once.
 
     Each env plays a fixed share of the episodes, so short episodes are not over-counted. The
-    agent's training state is kept aside and restored.
+    agent's training state is kept aside and restored. Blackouts, if the run has them, are on,
+    at the schedule's level after ``trained_steps``.
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
     n = min(episodes, 10)
     quota = [episodes // n + (i < episodes % n) for i in range(n)]
-    envs = make_envs(run, n)
+    envs = make_envs(run, n, trained_steps)
     saved = agent.state, agent.prev_action
     agent.reset_state()
-    obs, _ = envs.reset(seed=seed)
+    obs, info = envs.reset(seed=seed)
     first, done, running = np.ones(n, bool), np.zeros(n, bool), np.zeros(n)
     results: list[list[float]] = [[] for _ in range(n)]
     while any(len(r) < q for r, q in zip(results, quota)):
-        obs, reward, terminated, truncated, _ = envs.step(agent.act(obs, first, greedy))
+        action = agent.act(obs, first, greedy, observed=observed_flags(run, info, n))
+        obs, reward, terminated, truncated, info = envs.step(action)
         running += reward
         # as in training: the frame after an episode's last one is the reset frame, the first
         first, done = done, terminated | truncated
@@ -156,9 +198,9 @@ def train_agent(agent: Dreamer, run: RunConfig, out_dir: str, progress: bool = T
         before = float(extra["seconds"])  # wall time of the earlier sessions of this run
         replay.load(replay_path)
     log, rng = MetricsLog(csv_path), np.random.default_rng(run.seed + step)
-    envs = make_envs(run, run.num_envs)
+    envs = make_envs(run, run.num_envs, step)
     envs.action_space.seed(run.seed + step)
-    obs, _ = envs.reset(seed=run.seed + step)
+    obs, info = envs.reset(seed=run.seed + step)
     n = run.num_envs
     first, reward, terminal = np.ones(n, bool), np.zeros(n, np.float32), np.zeros(n, bool)
     done = np.zeros(n, bool)  # the held obs ended its episode; the next one is a reset frame
@@ -174,12 +216,14 @@ def train_agent(agent: Dreamer, run: RunConfig, out_dir: str, progress: bool = T
     bar = tqdm(total=run.steps, initial=step, desc="env steps", disable=not progress)
     try:
         while step < run.steps:
-            random = step < run.prefill
-            action = envs.action_space.sample() if random else agent.act(obs, first)
+            random, observed = step < run.prefill, observed_flags(run, info, n)
+            action = (envs.action_space.sample() if random else
+                      agent.act(obs, first, observed=observed))
             space = envs.single_action_space
+            flags = {} if observed is None else {"observed": observed}  # for the blackout strategy
             replay.add(obs=obs, action=np.stack([encode_action(space, a) for a in action]),
-                       reward=reward, is_first=first, is_terminal=terminal)
-            obs, reward, terminated, truncated, _ = envs.step(action)
+                       reward=reward, is_first=first, is_terminal=terminal, **flags)
+            obs, reward, terminated, truncated, info = envs.step(action)
             reward = reward.astype(np.float32)
             running += reward
             # gymnasium's autoreset: the step after an episode's last frame returns the reset
@@ -219,13 +263,16 @@ def train_agent(agent: Dreamer, run: RunConfig, out_dir: str, progress: bool = T
 
 
 def _evaluation_row(agent, run, step, updates, start, finished, losses) -> dict:
-    sampled = evaluate(agent, run, run.eval_episodes, greedy=False)
-    greedy = evaluate(agent, run, run.eval_episodes, greedy=True)
+    sampled = evaluate(agent, run, run.eval_episodes, greedy=False, trained_steps=step)
+    greedy = evaluate(agent, run, run.eval_episodes, greedy=True, trained_steps=step)
     means = _means(losses)
     return {"step": step, "updates": updates, "minutes": (time.perf_counter() - start) / 60,
             "train_return": float(np.mean(finished[-20:])) if finished else float("nan"),
             "eval_sampled": float(sampled.mean()), "eval_greedy": float(greedy.mean()),
-            **{k: means.get(k, float("nan")) for k in LOSS_KEYS}}
+            **{k: means.get(k, float("nan")) for k in LOSS_KEYS},
+            # the longest blackout the schedule starts now (notebook 04's growing schedule)
+            **({} if run.blackout is None else
+               {"blackout_limit": min(run.blackout.length_limit(step // run.num_envs), 10**6)})}
 
 
 def read_metrics(out_dir: str) -> dict[str, np.ndarray]:

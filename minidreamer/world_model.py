@@ -158,7 +158,8 @@ def world_model_loss(model: WorldModel, obs, action, reward, is_first, is_termin
     # shows what the latent holds, but no pixel gradient reaches the encoder or the dynamics.
     dims = tuple(range(2, x.dim()))
     recon = model.decode(feat if c.decoder else feat.detach())
-    terms["loss_image"] = 0.5 * (recon - x).pow(2).sum(dims).mean()
+    seen = evidence_weights(model, observed, is_first)  # (B, T): 0 on blank frames, see below
+    terms["loss_image"] = weighted_mean(0.5 * (recon - x).pow(2).sum(dims), seen)
     # [DV3 Eq. 9] reward: cross-entropy of the two-hot of symlog(r) under the predicted bins
     terms["loss_reward"] = twohot_loss(model.reward_head(feat), symlog(reward), model.bins).mean()
     # continue: Bernoulli with target 1 - is_terminal
@@ -166,10 +167,38 @@ def world_model_loss(model: WorldModel, obs, action, reward, is_first, is_termin
     terms["loss_cont"] = F.binary_cross_entropy_with_logits(cont_logit, 1.0 - is_terminal.float())
     # [DV3 Eq. 5] KL balancing with free bits
     loss_dyn, loss_rep = kl_balance(post.logits, prior.logits, c.free_nats)
-    terms["loss_dyn"], terms["loss_rep"] = loss_dyn.mean(), loss_rep.mean()
+    terms["loss_dyn"], terms["loss_rep"] = weighted_mean(loss_dyn, seen), weighted_mean(loss_rep,
+                                                                                       seen)
     loss_pred = terms["loss_image"] + terms["loss_reward"] + terms["loss_cont"]
     loss = c.beta_pred * loss_pred + c.beta_dyn * terms["loss_dyn"] + c.beta_rep * terms["loss_rep"]
     return loss, {**terms, "loss": loss}, post
+
+
+def evidence_weights(model: WorldModel, observed, is_first: torch.Tensor) -> torch.Tensor | None:
+    """Which frames count as evidence about the world: None (all do), or ``(B, T)`` 0/1 weights.
+
+    NOTE: our choice, not [DwT]'s (whose set-up is "raw": a blank frame is a frame like any other,
+    so the decoder learns to draw blanks and the prior to predict them). With the transformer's
+    "prior" and "mask" strategies a frame flagged blank is *no* evidence: its image and KL terms
+    are left out, so nothing trains the model to expect blanks, and what the model imagines
+    during a blackout stays the world behind it (notebook 04 draws it). Reward and continue are
+    real even in a blackout and keep every step.
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+    if observed is None or getattr(model.dynamics.config, "blackout", "raw") == "raw":
+        return None
+    return (observed.bool() | is_first.bool()).float()  # the reset frame is always observed
+
+
+def weighted_mean(values: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
+    """Mean of ``values`` over the entries with weight 1 (all, if ``weights`` is None).
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+    if weights is None:
+        return values.mean()
+    return (values * weights).sum() / weights.sum().clamp(min=1.0)
 
 
 @torch.no_grad()

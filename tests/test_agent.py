@@ -121,7 +121,7 @@ def test_evaluation_resets_the_state_on_reset_frames():
         def reset_state(self):
             pass
 
-        def act(self, obs, first, greedy=False):
+        def act(self, obs, first, greedy=False, observed=None):
             self.flags.append(first.copy())
             return np.zeros(len(first), dtype=np.int64)
 

@@ -1,0 +1,156 @@
+"""Notebook 04's experiments as functions: cores under sensor blackouts, on Catch.
+
+Three questions of [DwT], answered at a learner's scale:
+
+- **memory**: Catch with the ball hidden while it falls (``occluded=True``: drawn in the reset
+  frame and where it lands, too late to act on); the paddle stays in sight, so the one thing to
+  remember is the ball's column. A height-``h`` episode has ``h - 1`` steps, ``h - 2`` of them
+  with the ball hidden: that is the **memory needed**. One agent per core trains on several
+  heights side by side (one env each) and is scored per height. Knowing nothing, the best play
+  catches 1 ball in ``width`` (5): chance is 0.2.
+- **warm start**: a long-memory transformer trained from scratch vs one that starts from the
+  M = 1 model's weights ([DwT]: the positions do not depend on M, so the weights load).
+- **blank inputs**: the transformer's three blackout strategies on Catch whose blackouts start
+  after a warm-up and lengthen as training goes on ([DwT]'s sensor-failure schedule).
+
+Every run trains in its own folder with ``run.train_agent``, so it resumes where it stopped, and
+is skipped when its checkpoint already holds the whole budget.
+
+References:
+    [DwT] Zeng et al., "Dreaming with Transformers", AAAI 2022 workshop (shared/papers 000).
+
+Introduced in: notebooks/04_transformer.ipynb
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import numpy as np
+import torch
+
+from minidreamer.agent import AgentConfig, Dreamer, load_checkpoint
+from minidreamer.envs import GrowingBlackout, make_env
+from minidreamer.run import RunConfig, evaluate, read_metrics, train_agent
+
+
+@dataclasses.dataclass(frozen=True)
+class TransformerRun:
+    """Notebook 04's budget: both cores' sizes, one training run's budget, the tasks.
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+
+    agent: AgentConfig  # sizes of the agent; the core is picked per run by ``core``
+    run: RunConfig  # budget of a memory-task run (steps, ratio, batch); env set per task
+    heights: tuple[int, ...]  # Catch heights of the memory task, one env each
+    long_memory: int  # the long memory length M (episodes of the tallest height fit in it)
+    warm_steps: int  # env steps of the warm-started run
+    strategy_steps: int  # env steps of each blank-inputs run
+    strategy_height: int  # Catch height of the blank-inputs experiment
+    growing: GrowingBlackout  # its sensor-failure schedule
+    eval_episodes: int  # episodes per height (and per strategy) of the final scores
+
+    def __post_init__(self):
+        if len(self.heights) != self.run.num_envs or min(self.heights) < 2:
+            raise ValueError(f"TransformerRun.heights={self.heights}: give one height >= 2 per "
+                             f"env (run.num_envs={self.run.num_envs})")
+        if self.long_memory < 2:
+            raise ValueError(f"TransformerRun.long_memory must be >= 2, got {self.long_memory}")
+        if min(self.warm_steps, self.strategy_steps) < 1:
+            raise ValueError(f"TransformerRun: warm_steps={self.warm_steps} and strategy_steps="
+                             f"{self.strategy_steps} must be >= 1")
+
+
+def core(agent: AgentConfig, dynamics: str, memory_length: int | None = None,
+         blackout: str = "raw") -> AgentConfig:
+    """``agent`` with the core ``dynamics`` ("gru" or "transformer") and its options.
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+    wm = dataclasses.replace(agent.world_model, dynamics=dynamics)
+    tf = agent.transformer
+    tf = dataclasses.replace(tf, memory_length=memory_length or tf.memory_length,
+                             blackout=blackout)
+    return dataclasses.replace(agent, world_model=wm, transformer=tf)
+
+
+def memory_task(tr: TransformerRun) -> RunConfig:
+    """The memory task's run: one env per height, the ball hidden while it falls.
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+    return dataclasses.replace(tr.run, blackout=None, env_kwargs=tuple(
+        {"height": h, "occluded": True} for h in tr.heights))
+
+
+def blackout_task(tr: TransformerRun) -> RunConfig:
+    """The blank-inputs task's run: Catch of ``strategy_height`` under the growing schedule.
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+    return dataclasses.replace(tr.run, steps=tr.strategy_steps, blackout=tr.growing,
+                               env_kwargs={"height": tr.strategy_height})
+
+
+def make_agent(config: AgentConfig, run: RunConfig, seed: int | None = None) -> Dreamer:
+    """A fresh agent for ``run``'s env, its weights drawn from ``seed`` (default: the run's).
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+    env = make_env(run.env_id, size=run.size, **run.kwargs_of(0))
+    torch.manual_seed(run.seed if seed is None else seed)
+    return Dreamer(config, env.observation_space, env.action_space)
+
+
+def start(config: AgentConfig, run: RunConfig, out_dir: str,
+          warm_start: str | None = None) -> Dreamer:
+    """The agent a run in ``out_dir`` starts from: fresh, or warm-started.
+
+    ``warm_start``: the checkpoint of a model with another memory length whose weights (and
+    optimiser states) the run starts from, as [DwT] started M = 40 from M = 1. Used only when
+    ``out_dir`` has no checkpoint of its own yet (``train_agent`` then resumes from that).
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+    agent = make_agent(config, run)
+    if warm_start is not None and not os.path.exists(os.path.join(out_dir, "checkpoint.pt")):
+        load_checkpoint(agent, warm_start, may_differ=("transformer.memory_length",))
+    return agent
+
+
+def train(config: AgentConfig, run: RunConfig, out_dir: str, warm_start: str | None = None,
+          progress: bool = True) -> tuple[Dreamer, dict]:
+    """Train (or resume, or, when finished, just load) the agent of ``start`` in ``out_dir``.
+
+    Returns the agent and ``train_agent``'s summary.
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+    agent = start(config, run, out_dir, warm_start)
+    return agent, train_agent(agent, run, out_dir, progress=progress)
+
+
+def success_rates(agent: Dreamer, run: RunConfig, heights, episodes: int,
+                  trained_steps: int = 0) -> np.ndarray:
+    """Fraction of ``episodes`` greedy episodes caught (return > 0) at each Catch height.
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+    rates = []
+    for h in heights:
+        kwargs = {**run.kwargs_of(0), "height": h}
+        returns = evaluate(agent, dataclasses.replace(run, env_kwargs=kwargs), episodes,
+                           greedy=True, trained_steps=trained_steps)
+        rates.append(float((returns > 0).mean()))
+    return np.array(rates)
+
+
+def seconds_per_update(out_dir: str) -> float:
+    """Wall time of the run in ``out_dir`` per update (acting and evaluation included).
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+    m = read_metrics(out_dir)
+    return float(m["minutes"][-1] * 60 / max(m["updates"][-1], 1))
