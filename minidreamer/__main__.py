@@ -193,10 +193,14 @@ def main(argv: list[str] | None = None) -> int:
     fields = {**saved["run"], "blackout": parse_blackout(saved["run"].get("blackout", "none"))}
     _, agent, run = _setup(saved["run"]["env_id"], saved["preset"], args.device,
                            core=saved.get("core"), run_fields=fields)
-    load_checkpoint(agent, args.checkpoint)
-    returns = evaluate(agent, run, args.episodes, greedy=args.greedy)
+    extra = load_checkpoint(agent, args.checkpoint)
+    # blackouts, if the run had them, at the schedule's level where training stopped
+    returns = evaluate(agent, run, args.episodes, greedy=args.greedy,
+                       trained_steps=int(extra.get("step", 0)))
     print(json.dumps({"env": run.env_id, "episodes": len(returns), "greedy": args.greedy,
-                      "mean": float(returns.mean()), "std": float(returns.std())}))
+                      "mean": float(returns.mean()), "std": float(returns.std()),
+                      "positive": float((returns > 0).mean()),  # Catch: the fraction caught
+                      "trained_steps": int(extra.get("step", 0))}))
     return 0
 
 
