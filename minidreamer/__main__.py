@@ -1,8 +1,10 @@
-"""The command line: ``train``, ``eval`` (Dreamer) and ``worldmodels`` (the 2018 pipeline).
+"""The command line: ``train``, ``eval`` (Dreamer), ``worldmodels`` (the 2018 pipeline) and
+``blackouts`` (notebook 04's blank-inputs experiment).
 
     python -m minidreamer train --env minidreamer/Catch-v0 --preset small --out runs/catch
     python -m minidreamer eval --checkpoint runs/catch/checkpoint.pt --episodes 100
     python -m minidreamer worldmodels --preset small --out runs/wm --temperatures 1.0 1.15
+    python -m minidreamer blackouts --preset small --out runs/blackouts --steps 12000
 
 ``train`` resumes when ``--out`` already holds a checkpoint of the same config; ``worldmodels``
 skips every stage whose artefact is already in ``--out``.
@@ -70,7 +72,69 @@ def build_parser() -> argparse.ArgumentParser:
     wm.add_argument("--table", default=None, help="CSV to write the temperature table to "
                     "(default: OUT/temperatures.csv)")
     wm.add_argument("--seed", type=int, default=0, help="seed of rollouts, training and CMA-ES")
+    bo = sub.add_parser("blackouts", help="notebook 04's blank-inputs experiment at a chosen "
+                        "budget: one transformer run per strategy, scored under the blackouts")
+    bo.add_argument("--preset", default=None, help="tiny, small or paper "
+                    "(default: $MINIDREAMER_PRESET, else small)")
+    bo.add_argument("--out", required=True, help="folder of the runs (one per strategy; "
+                    "resumed when present)")
+    bo.add_argument("--steps", type=int, default=None, help="env steps per run "
+                    "(default: the preset's strategy_steps)")
+    bo.add_argument("--strategies", nargs="+", choices=("raw", "prior", "mask"),
+                    default=["raw", "prior", "mask"], help="blackout strategies to train")
+    bo.add_argument("--schedule", default=None, help="the blackout schedule, e.g. "
+                    "growing:0.1:1500:100:8 (default: the preset's growing schedule)")
+    bo.add_argument("--table", default=None, help="CSV of the results (default: OUT/table.csv)")
     return parser
+
+
+def blackouts(args) -> dict:
+    """``python -m minidreamer blackouts``: one run per strategy, then a table row for each.
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+    import time
+
+    from minidreamer import experiments as X
+    from minidreamer import presets
+    from minidreamer.envs import blackout_spec, parse_blackout
+    from minidreamer.run import evaluate
+
+    preset = presets.load_preset(args.preset)
+    tr = preset.transformer
+    run = X.blackout_task(dataclasses.replace(tr, strategy_steps=args.steps or tr.strategy_steps))
+    if args.schedule is not None:
+        run = dataclasses.replace(run, blackout=parse_blackout(args.schedule))
+    start, rows = time.time(), []
+    for strategy in args.strategies:
+        config = X.core(tr.agent, "transformer", tr.long_memory, blackout=strategy)
+        t0 = time.time()
+        agent, summary = X.train(config, run, os.path.join(args.out, strategy))
+        returns = evaluate(agent, run, tr.eval_episodes, greedy=True, trained_steps=run.steps)
+        rows.append({"strategy": strategy, "steps": summary["steps"],
+                     "updates": summary["updates"], "train_minutes": summary["seconds"] / 60,
+                     "episodes": len(returns), "return_mean": float(returns.mean()),
+                     "caught": float((returns > 0).mean()), "this_call_s": time.time() - t0})
+        print(json.dumps({k: round(v, 3) if isinstance(v, float) else v
+                          for k, v in rows[-1].items()}), flush=True)
+    return _write_table(args.table or os.path.join(args.out, "table.csv"), rows,
+                        f"python -m minidreamer blackouts --preset {preset.name} --out {args.out} "
+                        f"--steps {run.steps} --schedule {blackout_spec(run.blackout)} "
+                        f"--strategies {' '.join(args.strategies)}", start)
+
+
+def _write_table(path: str, rows: list[dict], command: str, start: float) -> dict:
+    """A CSV whose first line is the command that made it and the call's wall time."""
+    import csv
+    import time
+
+    with open(path, "w", newline="") as f:
+        f.write(f"# {command} (this call: {time.time() - start:.0f} s; what was found in --out "
+                f"was reused)\n")
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return {"table": path, "rows": len(rows)}
 
 
 def worldmodels(args) -> dict:
@@ -78,7 +142,6 @@ def worldmodels(args) -> dict:
 
     Introduced in: notebooks/01_world_models.ipynb
     """
-    import csv
     import time
 
     from minidreamer import presets
@@ -109,16 +172,11 @@ def worldmodels(args) -> dict:
         print(json.dumps({k: v if k in ("inputs", "temperature") else round(float(v), 1)
                           for k, v in rows[-1].items()}), flush=True)
     table = args.table or os.path.join(args.out, "temperatures.csv")
-    with open(table, "w", newline="") as f:
-        f.write(f"# python -m minidreamer worldmodels --preset {preset.name} --out {args.out} "
-                f"--table {table} --temperatures {' '.join(str(r['temperature']) for r in rows)}"
-                f"{' --z-only' if args.z_only else ''}"
-                f"{f' --generations {args.generations}' if args.generations else ''} (this call: "
-                f"{time.time() - start:.0f} s; stages found in --out were reused)\n")
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    return {"table": table, "rows": len(rows)}
+    command = (f"python -m minidreamer worldmodels --preset {preset.name} --out {args.out} "
+               f"--table {table} --temperatures {' '.join(str(r['temperature']) for r in rows)}"
+               f"{' --z-only' if args.z_only else ''}"
+               f"{f' --generations {args.generations}' if args.generations else ''}")
+    return _write_table(table, rows, command, start)
 
 
 def _env_kwargs(pairs: list[str]) -> dict:
@@ -162,8 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     Introduced in: notebooks/03_dreamer.ipynb
     """
     args = build_parser().parse_args(argv)
-    if args.command == "worldmodels":
-        print(json.dumps(worldmodels(args)))
+    if args.command in ("worldmodels", "blackouts"):
+        print(json.dumps((worldmodels if args.command == "worldmodels" else blackouts)(args)))
         return 0
     from minidreamer.run import evaluate, train_agent
 

@@ -226,7 +226,11 @@ def blackout_spec(schedule: FixedBlackout | RandomBlackout | GrowingBlackout | N
     """
     if schedule is None:
         return "none"
-    name = next(k for k, (cls, _) in SCHEDULES.items() if isinstance(schedule, cls))
+    # by class name, not isinstance: a re-imported module (autoreload) has new class objects
+    name = next((k for k, (cls, _) in SCHEDULES.items()
+                 if type(schedule).__name__ == cls.__name__), None)
+    if name is None:
+        raise ValueError(f"not a blackout schedule: {schedule!r}")
     values = [getattr(schedule, f) for f in schedule.__dataclass_fields__]
     return ":".join([name] + ["" if v is None else str(v) for v in values]).rstrip(":")
 

@@ -51,3 +51,17 @@ def test_worldmodels_bad_flags_are_named(tmp_path):
         main(["worldmodels", "--preset", "tiny", "--out", out, "--eval-episodes", "0"])
     with pytest.raises(ValueError, match="temperature must be >= 0"):
         main(["worldmodels", "--preset", "tiny", "--out", out, "--temperatures", "-1"])
+
+
+def test_blackouts_command_trains_each_strategy_and_writes_its_table(tmp_path, capsys):
+    out = str(tmp_path / "bo")
+    argv = ["blackouts", "--preset", "tiny", "--out", out, "--strategies", "raw", "mask",
+            "--schedule", "random:0.3:1:2"]
+    assert main(argv) == 0
+    lines = open(os.path.join(out, "table.csv")).read().splitlines()
+    assert lines[0].startswith("# python -m minidreamer blackouts --preset tiny")
+    assert "--schedule random:0.3:1:2" in lines[0]
+    assert [row.split(",")[0] for row in lines[2:]] == ["raw", "mask"]
+    assert {"raw", "mask"} <= set(os.listdir(out))
+    with pytest.raises(ValueError, match=r"blackout 'dark'"):
+        main(["blackouts", "--preset", "tiny", "--out", out, "--schedule", "dark"])

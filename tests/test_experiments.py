@@ -23,7 +23,8 @@ TINY = presets.load_preset("tiny").transformer
 def test_blackout_specs_round_trip_and_bad_ones_are_named():
     for schedule in (None, FixedBlackout(1), FixedBlackout(2, 3), RandomBlackout(0.1, 1, 5),
                      GrowingBlackout(0.05, 1000, 200, 8)):
-        assert parse_blackout(blackout_spec(schedule)) == schedule
+        # repr, not ==: test_envs re-imports envs, and dataclass equality needs the same class
+        assert repr(parse_blackout(blackout_spec(schedule))) == repr(schedule)
     with pytest.raises(ValueError, match=r"blackout 'dark'.*fixed:START"):
         parse_blackout("dark")
     with pytest.raises(ValueError, match=r"growing takes PROB:WARMUP_STEPS:STEPS_PER_FRAME"):
