@@ -23,6 +23,15 @@ import sys
 import torch
 
 
+def add_preset(parser: argparse.ArgumentParser) -> None:
+    """The ``--preset`` flag every training command shares.
+
+    Introduced in: notebooks/03_dreamer.ipynb
+    """
+    parser.add_argument("--preset", default=None, help="tiny, small or paper "
+                        "(default: $MINIDREAMER_PRESET, else small)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of both commands (``--help`` documents every flag).
 
@@ -34,8 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="train a Dreamer agent (resumes from --out)")
     train.add_argument("--env", required=True, help="env id, e.g. minidreamer/Catch-v0, "
                        "minidreamer/Road-v0, ALE/MsPacman-v5")
-    train.add_argument("--preset", default=None, help="tiny, small or paper "
-                       "(default: $MINIDREAMER_PRESET, else small)")
+    add_preset(train)
     train.add_argument("--steps", type=int, default=None, help="env steps in total "
                        "(default: the preset's)")
     train.add_argument("--out", required=True, help="run folder: checkpoint.pt, replay.npz, "
@@ -59,8 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--device", default=None, help="cpu or cuda (default: cuda if present)")
     wm = sub.add_parser("worldmodels", help="World Models on VizDoom Take Cover: collect, "
                         "train V and M, evolve C in the dream at each temperature, score it")
-    wm.add_argument("--preset", default=None, help="tiny, small or paper "
-                    "(default: $MINIDREAMER_PRESET, else small)")
+    add_preset(wm)
     wm.add_argument("--out", required=True, help="run folder; stages already there are reused")
     wm.add_argument("--temperatures", type=float, nargs="+", default=None,
                     help="dream temperatures to evolve C at (default: the preset's)")
@@ -74,8 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     wm.add_argument("--seed", type=int, default=0, help="seed of rollouts, training and CMA-ES")
     bo = sub.add_parser("blackouts", help="notebook 04's blank-inputs experiment at a chosen "
                         "budget: one transformer run per strategy, scored under the blackouts")
-    bo.add_argument("--preset", default=None, help="tiny, small or paper "
-                    "(default: $MINIDREAMER_PRESET, else small)")
+    add_preset(bo)
     bo.add_argument("--out", required=True, help="folder of the runs (one per strategy; "
                     "resumed when present)")
     bo.add_argument("--steps", type=int, default=None, help="env steps per run "
@@ -102,7 +108,10 @@ def blackouts(args) -> dict:
 
     preset = presets.load_preset(args.preset)
     tr = preset.transformer
-    run = X.blackout_task(dataclasses.replace(tr, strategy_steps=args.steps or tr.strategy_steps))
+    steps = tr.strategy_steps if args.steps is None else args.steps
+    if steps < 1:
+        raise ValueError(f"--steps must be >= 1, got {steps}")
+    run = X.blackout_task(dataclasses.replace(tr, strategy_steps=steps))
     if args.schedule is not None:
         run = dataclasses.replace(run, blackout=parse_blackout(args.schedule))
     start, rows = time.time(), []
@@ -200,7 +209,8 @@ def _setup(env_id: str, preset_name: str | None, device: str | None, seed: int =
     preset = presets.load_preset(preset_name)
     agent_config, run = preset.dreamer_for(env_id)
     run = dataclasses.replace(run, **{"env_id": env_id, "seed": seed,
-                                      "steps": steps or run.steps, **(run_fields or {})})
+                                      "steps": run.steps if steps is None else steps,
+                                      **(run_fields or {})})
     core = {k: v for k, v in (core or {}).items() if v is not None}
     if "dynamics" in core:
         agent_config = dataclasses.replace(agent_config, world_model=dataclasses.replace(
