@@ -1,10 +1,12 @@
-"""The command line: ``train``, ``eval`` (Dreamer), ``worldmodels`` (the 2018 pipeline) and
-``blackouts`` (notebook 04's blank-inputs experiment).
+"""The command line: ``train``, ``eval`` (Dreamer), ``worldmodels`` (the 2018 pipeline),
+``blackouts`` (notebook 04's blank-inputs experiment) and ``ablations`` (notebook 05's Pacman
+study).
 
     python -m minidreamer train --env minidreamer/Catch-v0 --preset small --out runs/catch
     python -m minidreamer eval --checkpoint runs/catch/checkpoint.pt --episodes 100
     python -m minidreamer worldmodels --preset small --out runs/wm --temperatures 1.0 1.15
     python -m minidreamer blackouts --preset small --out runs/blackouts --steps 12000
+    python -m minidreamer ablations --env ALE/MsPacman-v5 --preset small --out runs/ablations
 
 ``train`` resumes when ``--out`` already holds a checkpoint of the same config; ``worldmodels``
 skips every stage whose artefact is already in ``--out``.
@@ -19,8 +21,6 @@ import dataclasses
 import json
 import os
 import sys
-
-import torch
 
 
 def add_preset(parser: argparse.ArgumentParser) -> None:
@@ -60,6 +60,11 @@ def build_parser() -> argparse.ArgumentParser:
                        "random:PROB:MIN:MAX or growing:PROB:WARMUP:STEPS_PER_FRAME:MAX")
     train.add_argument("--env-arg", action="append", default=[], metavar="KEY=INT",
                        help="extra env argument, e.g. --env-arg height=8 (repeatable)")
+    train.add_argument("--no-decoder", action="store_true", help="the image loss does not "
+                       "shape the latent (the Pacman study's decoder ablation)")
+    train.add_argument("--replay", choices=REPLAY_CHOICES, default="uniform",
+                       help="replayed segments: uniform (DreamerV3), from episode starts, or "
+                       "uniform with the evaluation episodes stored too (default: uniform)")
     ev = sub.add_parser("eval", help="score a checkpoint over whole episodes")
     ev.add_argument("--checkpoint", required=True, help="path of a checkpoint.pt")
     ev.add_argument("--episodes", type=int, default=100, help="episodes to play (default 100)")
@@ -91,7 +96,54 @@ def build_parser() -> argparse.ArgumentParser:
     bo.add_argument("--schedule", default=None, help="the blackout schedule, e.g. "
                     "growing:0.1:1500:100:8 (default: the preset's growing schedule)")
     bo.add_argument("--table", default=None, help="CSV of the results (default: OUT/table.csv)")
+    ab = sub.add_parser("ablations", help="notebook 05's Pacman-study ablations: one run per "
+                        "variant (decoder off, replay variants), scored after training")
+    ab.add_argument("--env", default="ALE/MsPacman-v5", help="env id (default: ALE/MsPacman-v5)")
+    add_preset(ab)
+    ab.add_argument("--out", required=True, help="folder of the runs (one per variant; resumed "
+                    "when present)")
+    ab.add_argument("--steps", type=int, default=None, help="env steps per run (default: "
+                    "the preset's ablation_steps)")
+    ab.add_argument("--variants", nargs="+", choices=ABLATION_NAMES, default=list(ABLATION_NAMES),
+                    help="variants to train (default: all)")
+    ab.add_argument("--episodes", type=int, default=None, help="episodes scored per variant "
+                    "(default: the preset's ablation_episodes)")
+    ab.add_argument("--table", default=None, help="CSV of the results (default: OUT/table.csv)")
     return parser
+
+
+REPLAY_CHOICES = ("uniform", "episode-starts", "with-eval")  # RunConfig.replay, with dashes
+ABLATION_NAMES = ("baseline", "no_decoder", "episode_starts", "with_eval")  # pacman.ABLATIONS
+
+
+def ablations(args) -> dict:
+    """``python -m minidreamer ablations``: one run per variant, then a table row for each.
+
+    Introduced in: notebooks/05_pacman.ipynb
+    """
+    import time
+
+    from minidreamer import pacman, presets
+
+    if args.steps is not None and args.steps < 1:
+        raise ValueError(f"--steps must be >= 1, got {args.steps}")
+    if args.episodes is not None and args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    preset = presets.load_preset(args.preset)
+    episodes = args.episodes or preset.pacman.ablation_episodes
+    config, run = preset.dreamer_for(args.env)
+    run = pacman.ablation_run(run, preset.pacman)
+    if args.steps is not None:
+        run = dataclasses.replace(run, steps=args.steps, checkpoint_every=args.steps)
+    start = time.time()
+    rows = pacman.run_ablations(config, run, args.out, args.variants, episodes)
+    for row in rows:
+        print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}),
+              flush=True)
+    return _write_table(args.table or os.path.join(args.out, "table.csv"), rows,
+                        f"python -m minidreamer ablations --env {args.env} --preset {preset.name} "
+                        f"--out {args.out} --steps {run.steps} --variants "
+                        f"{' '.join(args.variants)} --episodes {episodes}", start)
 
 
 def blackouts(args) -> dict:
@@ -198,70 +250,36 @@ def _env_kwargs(pairs: list[str]) -> dict:
     return kwargs
 
 
-def _setup(env_id: str, preset_name: str | None, device: str | None, seed: int = 0,
-           steps: int | None = None, core: dict | None = None, run_fields: dict | None = None):
-    """Preset configs for ``env_id`` with the overrides: ``core`` (dynamics, memory_length,
-    blackout strategy; None keeps the preset's) and ``run_fields`` (RunConfig fields)."""
-    from minidreamer import presets
-    from minidreamer.agent import Dreamer
-    from minidreamer.envs import make_env
-
-    preset = presets.load_preset(preset_name)
-    agent_config, run = preset.dreamer_for(env_id)
-    run = dataclasses.replace(run, **{"env_id": env_id, "seed": seed,
-                                      "steps": run.steps if steps is None else steps,
-                                      **(run_fields or {})})
-    core = {k: v for k, v in (core or {}).items() if v is not None}
-    if "dynamics" in core:
-        agent_config = dataclasses.replace(agent_config, world_model=dataclasses.replace(
-            agent_config.world_model, dynamics=core.pop("dynamics")))
-    if core:
-        agent_config = dataclasses.replace(agent_config, transformer=dataclasses.replace(
-            agent_config.transformer, **core))
-    env = make_env(env_id, size=run.size, **run.kwargs_of(0))
-    torch.manual_seed(seed)
-    agent = Dreamer(agent_config, env.observation_space, env.action_space)
-    return preset, agent.to(torch.device(device) if device else presets.device()), run
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run ``train`` or ``eval``; bad input raises ValueError naming the value.
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
     args = build_parser().parse_args(argv)
-    if args.command in ("worldmodels", "blackouts"):
-        print(json.dumps((worldmodels if args.command == "worldmodels" else blackouts)(args)))
+    if args.command in ("worldmodels", "blackouts", "ablations"):
+        command = {"worldmodels": worldmodels, "blackouts": blackouts, "ablations": ablations}
+        print(json.dumps(command[args.command](args)))
         return 0
-    from minidreamer.run import evaluate, train_agent
+    from minidreamer.run import evaluate, load_run, setup_run, train_agent, write_run_config
 
-    from minidreamer.envs import blackout_spec, parse_blackout
+    from minidreamer.envs import parse_blackout
 
     if args.command == "train":
         core = {"dynamics": args.dynamics, "memory_length": args.memory_length,
-                "blackout": args.blackout_strategy}
+                "blackout": args.blackout_strategy, "decoder": False if args.no_decoder else None}
         fields = {"env_kwargs": _env_kwargs(args.env_arg),
-                  "blackout": parse_blackout(args.blackout)}
-        preset, agent, run = _setup(args.env, args.preset, args.device, args.seed, args.steps,
+                  "blackout": parse_blackout(args.blackout),
+                  "replay": args.replay.replace("-", "_")}
+        preset, agent, run = setup_run(args.env, args.preset, args.device, args.seed, args.steps,
                                     core, fields)
-        os.makedirs(args.out, exist_ok=True)
-        saved = {**dataclasses.asdict(run), "blackout": blackout_spec(run.blackout)}
-        with open(os.path.join(args.out, "config.json"), "w") as f:
-            json.dump({"preset": preset.name, "run": saved, "core": core}, f, indent=1)
+        write_run_config(args.out, preset.name, run, core)
         summary = train_agent(agent, run, args.out)
         print(json.dumps(summary))
         return 0
     if not os.path.exists(args.checkpoint):
         print(f"error: no checkpoint at {args.checkpoint!r}", file=sys.stderr)
         return 2
-    with open(os.path.join(os.path.dirname(args.checkpoint), "config.json")) as f:
-        saved = json.load(f)
-    from minidreamer.agent import load_checkpoint
-
-    fields = {**saved["run"], "blackout": parse_blackout(saved["run"].get("blackout", "none"))}
-    _, agent, run = _setup(saved["run"]["env_id"], saved["preset"], args.device,
-                           core=saved.get("core"), run_fields=fields)
-    extra = load_checkpoint(agent, args.checkpoint)
+    agent, run, extra = load_run(args.checkpoint, args.device)
     # blackouts, if the run had them, at the schedule's level where training stopped
     returns = evaluate(agent, run, args.episodes, greedy=args.greedy,
                        trained_steps=int(extra.get("step", 0)))

@@ -254,7 +254,16 @@ class ChannelsFirst(gymnasium.ObservationWrapper):
         return obs.transpose(2, 0, 1)  # (H, W, C) -> (C, H, W)
 
 
-def _make_atari(env_id: str, size: int, action_repeat: int | None, grey: bool, **kwargs):
+def make_atari(env_id: str, size: int = 64, action_repeat: int | None = None, grey: bool = True,
+               **kwargs) -> gymnasium.Env:
+    """An ALE game as the agent sees it: ``(C, size, size)`` uint8, 4 frames per step.
+
+    Sticky actions as ALE v5 (probability 0.25), the game's minimal action set, the last two
+    frames max-pooled, a life lost is *not* an episode end (the agent learns what losing one
+    costs from the reward and the frames), grey by default (``grey=False``: RGB).
+
+    Introduced in: notebooks/05_pacman.ipynb
+    """
     import ale_py
 
     gymnasium.register_envs(ale_py)
@@ -318,7 +327,7 @@ def make_env(env_id: str, size: int = 64, action_repeat: int | None = None, grey
             env = gymnasium.wrappers.RepeatAction(env, action_repeat)
         return env
     if env_id.startswith("ALE/"):
-        return _make_atari(env_id, size, action_repeat, grey, **kwargs)
+        return make_atari(env_id, size, action_repeat, grey, **kwargs)
     if env_id.startswith("Vizdoom"):
         return _make_vizdoom(env_id, size, action_repeat, grey, **kwargs)
     raise ValueError(f"unknown env_id {env_id!r}; use one of {sorted(GAMES)}, "

@@ -31,6 +31,7 @@ from minidreamer.controller import ControllerConfig
 from minidreamer.envs import GrowingBlackout
 from minidreamer.experiments import TransformerRun
 from minidreamer.mdnrnn import MDNRNNConfig
+from minidreamer.pacman import PacmanRun
 from minidreamer.planner import PlannerConfig
 from minidreamer.rssm import RSSMConfig
 from minidreamer.run import RunConfig
@@ -88,6 +89,7 @@ class Preset:
     planning: PlanningRun  # notebook 02
     dreamer: dict  # env id (or "family/*") -> DreamerRun: notebook 03 and the CLI
     transformer: TransformerRun  # notebook 04
+    pacman: PacmanRun  # notebook 05
 
     def dreamer_for(self, env_id: str) -> tuple[AgentConfig, RunConfig]:
         """The agent and run configs for ``env_id``: its own entry, else its family's."""
@@ -123,7 +125,7 @@ def tiny() -> Preset:
                     checkpoint_every=120)
     dreamer = {"minidreamer/*": DreamerRun(agent, run), "ALE/*": DreamerRun(
         agent, dataclasses.replace(run, size=64, steps=40, prefill=20, eval_every=40,
-                                   eval_episodes=1))}
+                                   eval_episodes=1, replay_capacity=1000))}
     worldmodels = WorldModelsRun(
         VAEConfig(z_size=8, depth=4, batch_size=16), MDNRNNConfig(hidden=16, batch_size=4,
                                                                   seq_len=16),
@@ -133,9 +135,11 @@ def tiny() -> Preset:
                                  strategy_steps=120, strategy_height=6,
                                  growing=GrowingBlackout(0.3, warmup_steps=10, steps_per_frame=10,
                                                          max_length=3), eval_episodes=4)
+    pacman = PacmanRun(eval_episodes=2, play_steps=12, ablation_steps=40, ablation_prefill=20,
+                       ablation_eval_every=20, ablation_episodes=1)
     return Preset("tiny", image_size=16, atari_size=64, baseline_episodes=5,
                   atari_baseline_episodes=1, worldmodels=worldmodels, planning=planning,
-                  dreamer=dreamer, transformer=transformer)
+                  dreamer=dreamer, transformer=transformer, pacman=pacman)
 
 
 def small() -> Preset:
@@ -193,9 +197,13 @@ def small() -> Preset:
                                  strategy_height=10, growing=GrowingBlackout(
                                      0.1, warmup_steps=500, steps_per_frame=100, max_length=8),
                                  eval_episodes=100)
+    # Notebook 05: four ablation runs of 7000 env steps (about 5 min each at ~16 env steps/s
+    # once training starts); the shipped agent is trained by the CLI (data/README.md).
+    pacman = PacmanRun(eval_episodes=100, play_steps=160, ablation_steps=7000,
+                       ablation_prefill=2000, ablation_eval_every=2000, ablation_episodes=10)
     return Preset("small", image_size=32, atari_size=64, baseline_episodes=1000,
                   atari_baseline_episodes=100, worldmodels=worldmodels, planning=planning,
-                  dreamer=dreamer, transformer=transformer)
+                  dreamer=dreamer, transformer=transformer, pacman=pacman)
 
 
 def paper() -> Preset:
@@ -223,9 +231,12 @@ def paper() -> Preset:
         long_memory=40, warm_steps=50_000, strategy_steps=100_000, strategy_height=20,
         growing=GrowingBlackout(0.05, warmup_steps=10_000, steps_per_frame=1000, max_length=25),
         eval_episodes=100)
+    # [Pacman]'s ablations at the Atari 100k budget, each scored over 100 episodes.
+    pacman = PacmanRun(eval_episodes=100, play_steps=400, ablation_steps=100_000,
+                       ablation_prefill=5000, ablation_eval_every=10_000, ablation_episodes=100)
     return Preset("paper", image_size=64, atari_size=64, baseline_episodes=1000,
                   atari_baseline_episodes=100, worldmodels=worldmodels, planning=planning,
-                  dreamer=dreamer, transformer=transformer)
+                  dreamer=dreamer, transformer=transformer, pacman=pacman)
 
 
 PRESETS = {"tiny": tiny, "small": small, "paper": paper}

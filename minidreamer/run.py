@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 import os
 import time
 
@@ -32,9 +33,13 @@ import torch
 from tqdm.auto import tqdm
 
 from minidreamer.agent import Dreamer, load_checkpoint, save_checkpoint
-from minidreamer.envs import Blackout, FixedBlackout, GrowingBlackout, RandomBlackout, make_env
+from minidreamer.envs import (Blackout, FixedBlackout, GrowingBlackout, RandomBlackout,
+                              blackout_spec, make_env, parse_blackout)
 from minidreamer.replay import Replay, ReplayConfig
 from minidreamer.train import encode_action
+
+
+REPLAY_MODES = ("uniform", "episode_starts", "with_eval")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,6 +58,10 @@ class RunConfig:
     batch_size: int = 16  # B
     seq_len: int = 16  # T; [DV3] 64
     replay_capacity: int = 100_000  # steps
+    # [Pacman] replay variants (replay.py): "uniform" segments (DreamerV3), "episode_starts"
+    # (segments begin at an episode's first step), "with_eval" (uniform, and the evaluation
+    # episodes are stored and replayed too).
+    replay: str = "uniform"
     eval_every: int = 1000  # env steps between evaluations
     eval_episodes: int = 10  # episodes per evaluation (sampled, and again greedy)
     final_eval_episodes: int = 100  # episodes of the final evaluation (notebook 03, CLI eval)
@@ -71,6 +80,9 @@ class RunConfig:
         if self.train_ratio <= 0 or self.prefill < 0:
             raise ValueError(f"RunConfig: need train_ratio > 0 and prefill >= 0, got "
                              f"{self.train_ratio}, {self.prefill}")
+        if self.replay not in REPLAY_MODES:
+            raise ValueError(f"RunConfig.replay must be one of {', '.join(REPLAY_MODES)}, got "
+                             f"{self.replay!r}")
         kwargs = self.env_kwargs
         if not (isinstance(kwargs, dict) or (isinstance(kwargs, (tuple, list)) and len(kwargs)
                                              == self.num_envs and all(isinstance(k, dict)
@@ -86,6 +98,17 @@ class RunConfig:
         """make_env's extra arguments for env ``i`` (envs beyond num_envs cycle through them)."""
         kwargs = self.env_kwargs
         return kwargs if isinstance(kwargs, dict) else kwargs[i % len(kwargs)]
+
+
+def make_replay(run: RunConfig) -> Replay:
+    """The run's replay: one stream per env, sampled as ``run.replay`` says.
+
+    Introduced in: notebooks/05_pacman.ipynb
+    """
+    config = ReplayConfig(capacity=run.replay_capacity,
+                          from_episode_starts=run.replay == "episode_starts",
+                          include_eval=run.replay == "with_eval")
+    return Replay(config, streams=run.num_envs)
 
 
 def make_envs(run: RunConfig, n: int, trained_steps: int = 0) -> gymnasium.vector.SyncVectorEnv:
@@ -119,33 +142,61 @@ def observed_flags(run: RunConfig, info: dict, n: int) -> np.ndarray | None:
 
 @torch.no_grad()
 def evaluate(agent: Dreamer, run: RunConfig, episodes: int, greedy: bool,
-             seed: int = 10_000, trained_steps: int = 0) -> np.ndarray:
+             seed: int = 10_000, trained_steps: int = 0,
+             replay: Replay | None = None) -> np.ndarray:
     """Returns of ``episodes`` whole episodes, played by ``min(episodes, 10)`` envs at once.
 
     Each env plays a fixed share of the episodes, so short episodes are not over-counted. The
     agent's training state is kept aside and restored. Blackouts, if the run has them, are on,
-    at the schedule's level after ``trained_steps``.
+    at the schedule's level after ``trained_steps``. With a ``replay`` that stores evaluation
+    episodes (``run.replay == "with_eval"``), each scored episode is written to its eval stream.
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
     n = min(episodes, 10)
     quota = [episodes // n + (i < episodes % n) for i in range(n)]
     envs = make_envs(run, n, trained_steps)
+    space = envs.single_action_space
+    keep = replay is not None and replay.config.include_eval
     saved = agent.state, agent.prev_action
     agent.reset_state()
     obs, info = envs.reset(seed=seed)
     first, done, running = np.ones(n, bool), np.zeros(n, bool), np.zeros(n)
+    reward, terminal = np.zeros(n, np.float32), np.zeros(n, bool)
     results: list[list[float]] = [[] for _ in range(n)]
+    episode = [[] for _ in range(n)]  # with keep: each env's steps since its episode began
+    scored = np.zeros(n, bool)  # with keep: stored once the scored episode's last frame is in
+
+    def record(action, observed):  # one row per env, in the storage convention of training
+        for i in range(n):
+            if first[i]:
+                episode[i] = []  # an episode that was never scored is dropped
+            row = {"obs": obs[i], "action": encode_action(space, action[i]), "reward": reward[i],
+                   "is_first": first[i], "is_terminal": terminal[i]}
+            episode[i].append(row if observed is None else {**row, "observed": observed[i]})
+            if scored[i]:
+                for step in episode[i]:
+                    replay.add_eval(**{k: np.asarray(v)[None] for k, v in step.items()})
+                episode[i], scored[i] = [], False
+
     while any(len(r) < q for r, q in zip(results, quota)):
-        action = agent.act(obs, first, greedy, observed=observed_flags(run, info, n))
+        observed = observed_flags(run, info, n)
+        action = agent.act(obs, first, greedy, observed=observed)
+        if keep:
+            record(action, observed)
         obs, reward, terminated, truncated, info = envs.step(action)
+        reward, terminal = reward.astype(np.float32), terminated
         running += reward
         # as in training: the frame after an episode's last one is the reset frame, the first
         first, done = done, terminated | truncated
         for i in np.flatnonzero(done):
             if len(results[i]) < quota[i]:
                 results[i].append(running[i])
+                scored[i] = keep
             running[i] = 0.0
+    if scored.any():  # the last episodes' final frames
+        observed = observed_flags(run, info, n)
+        record(agent.act(obs, first, greedy, observed=observed), observed)
     envs.close()
     agent.state, agent.prev_action = saved
     return np.array([r for rs in results for r in rs])
@@ -190,7 +241,7 @@ def train_agent(agent: Dreamer, run: RunConfig, out_dir: str, progress: bool = T
     """
     os.makedirs(out_dir, exist_ok=True)
     ckpt, replay_path, csv_path = _paths(out_dir)
-    replay = Replay(ReplayConfig(capacity=run.replay_capacity), streams=run.num_envs)
+    replay = make_replay(run)
     step, updates, credit, before = 0, 0, 0.0, 0.0
     if os.path.exists(ckpt):
         extra = load_checkpoint(agent, ckpt)
@@ -244,7 +295,8 @@ def train_agent(agent: Dreamer, run: RunConfig, out_dir: str, progress: bool = T
                                                  f"the last good checkpoint is {ckpt}") from None
                     updates, credit = updates + 1, credit - 1.0
             if step % run.eval_every < n or step >= run.steps:
-                row = _evaluation_row(agent, run, step, updates, start - before, finished, losses)
+                row = _evaluation_row(agent, run, step, updates, start - before, finished,
+                                      losses, replay)
                 log.write(row)
                 bar.set_postfix(eval=f"{row['eval_sampled']:.2f}", updates=updates)
                 finished, losses = finished[-20:], []
@@ -262,9 +314,11 @@ def train_agent(agent: Dreamer, run: RunConfig, out_dir: str, progress: bool = T
             "interrupted": interrupted}
 
 
-def _evaluation_row(agent, run, step, updates, start, finished, losses) -> dict:
-    sampled = evaluate(agent, run, run.eval_episodes, greedy=False, trained_steps=step)
-    greedy = evaluate(agent, run, run.eval_episodes, greedy=True, trained_steps=step)
+def _evaluation_row(agent, run, step, updates, start, finished, losses, replay=None) -> dict:
+    sampled = evaluate(agent, run, run.eval_episodes, greedy=False, trained_steps=step,
+                       replay=replay)
+    greedy = evaluate(agent, run, run.eval_episodes, greedy=True, trained_steps=step,
+                      replay=replay)
     means = _means(losses)
     return {"step": step, "updates": updates, "minutes": (time.perf_counter() - start) / 60,
             "train_return": float(np.mean(finished[-20:])) if finished else float("nan"),
@@ -283,3 +337,62 @@ def read_metrics(out_dir: str) -> dict[str, np.ndarray]:
     with open(_paths(out_dir)[2]) as f:
         rows = list(csv.DictReader(f))
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+def setup_run(env_id: str, preset_name: str | None, device: str | None = None, seed: int = 0,
+              steps: int | None = None, core: dict | None = None,
+              run_fields: dict | None = None):
+    """A fresh agent and the run config of a preset for ``env_id``, with the CLI's overrides.
+
+    ``core``: ``decoder``, ``dynamics``, and transformer fields (``memory_length``,
+    ``blackout``); None keeps the preset's. ``run_fields``: RunConfig fields. Returns
+    ``(preset, agent, run)``.
+
+    Introduced in: notebooks/05_pacman.ipynb
+    """
+    from minidreamer import presets  # presets imports this module
+
+    preset = presets.load_preset(preset_name)
+    agent_config, run = preset.dreamer_for(env_id)
+    run = dataclasses.replace(run, **{"env_id": env_id, "seed": seed,
+                                      "steps": run.steps if steps is None else steps,
+                                      **(run_fields or {})})
+    core = {k: v for k, v in (core or {}).items() if v is not None}
+    world_model = {k: core.pop(k) for k in ("decoder", "dynamics") if k in core}
+    agent_config = dataclasses.replace(
+        agent_config, world_model=dataclasses.replace(agent_config.world_model, **world_model),
+        transformer=dataclasses.replace(agent_config.transformer, **core))
+    env = make_env(env_id, size=run.size, **run.kwargs_of(0))
+    torch.manual_seed(seed)
+    agent = Dreamer(agent_config, env.observation_space, env.action_space)
+    return preset, agent.to(torch.device(device) if device else presets.device()), run
+
+
+def write_run_config(out_dir: str, preset_name: str, run: RunConfig, core: dict) -> None:
+    """``config.json`` beside a run's checkpoint: what ``load_run`` needs to rebuild it.
+
+    Introduced in: notebooks/05_pacman.ipynb
+    """
+    os.makedirs(out_dir, exist_ok=True)
+    saved = {**dataclasses.asdict(run), "blackout": blackout_spec(run.blackout)}
+    with open(os.path.join(out_dir, "config.json"), "w") as f:
+        json.dump({"preset": preset_name, "run": saved, "core": core}, f, indent=1)
+
+
+def load_run(checkpoint: str, device: str | None = None) -> tuple[Dreamer, RunConfig, dict]:
+    """The agent of a CLI run (``checkpoint.pt`` with its ``config.json`` beside it), its run
+    config, and the checkpoint's extra entries (``step``, ``updates``, ``seconds``).
+
+    Introduced in: notebooks/05_pacman.ipynb
+    """
+    config_path = os.path.join(os.path.dirname(checkpoint), "config.json")
+    for path in (checkpoint, config_path):
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"no {os.path.basename(path)} at {path!r} (a run folder "
+                                    f"of `python -m minidreamer train` holds both)")
+    with open(config_path) as f:
+        saved = json.load(f)
+    fields = {**saved["run"], "blackout": parse_blackout(saved["run"].get("blackout", "none"))}
+    _, agent, run = setup_run(saved["run"]["env_id"], saved["preset"], device,
+                              core=saved.get("core"), run_fields=fields)
+    return agent, run, load_checkpoint(agent, checkpoint)
