@@ -156,9 +156,10 @@ def test_ablations_command_writes_its_table(tmp_path, capsys):
     assert lines[0].startswith("# python -m minidreamer ablations --env ALE/MsPacman-v5")
     assert [line.split(",")[0] for line in lines[2:]] == ["baseline", "with_eval"]
     # with_eval replayed the evaluation episodes: its replay's eval stream holds them
+    envs = TINY.dreamer_for("ALE/MsPacman-v5")[1].num_envs
     with np.load(os.path.join(out, "with_eval", "replay.npz")) as f:
-        assert len(f["head"]) == 5 and f["filled"][-1] > 0
+        assert len(f["head"]) == envs + 1 and f["filled"][-1] > 0
     with np.load(os.path.join(out, "baseline", "replay.npz")) as f:
-        assert len(f["head"]) == 4
+        assert len(f["head"]) == envs
     with pytest.raises(ValueError, match="--episodes must be >= 1, got 0"):
         cli.main(["ablations", "--preset", "tiny", "--out", out, "--episodes", "0"])
