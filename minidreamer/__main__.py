@@ -95,6 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
                     default=["raw", "prior", "mask"], help="blackout strategies to train")
     bo.add_argument("--schedule", default=None, help="the blackout schedule, e.g. "
                     "growing:0.1:1500:100:8 (default: the preset's growing schedule)")
+    bo.add_argument("--seed", type=int, default=0, help="seed of the agents and training")
     bo.add_argument("--table", default=None, help="CSV of the results (default: OUT/table.csv)")
     ab = sub.add_parser("ablations", help="notebook 05's Pacman-study ablations: one run per "
                         "variant (decoder off, replay variants), scored after training")
@@ -164,24 +165,31 @@ def blackouts(args) -> dict:
     if steps < 1:
         raise ValueError(f"--steps must be >= 1, got {steps}")
     run = X.blackout_task(dataclasses.replace(tr, strategy_steps=steps))
+    run = dataclasses.replace(run, seed=args.seed)
     if args.schedule is not None:
         run = dataclasses.replace(run, blackout=parse_blackout(args.schedule))
+    clean = dataclasses.replace(run, blackout=None)
     start, rows = time.time(), []
     for strategy in args.strategies:
         config = X.core(tr.agent, "transformer", tr.long_memory, blackout=strategy)
         t0 = time.time()
         agent, summary = X.train(config, run, os.path.join(args.out, strategy))
+        # scored twice: under the final schedule (robustness), and on clean frames (did training
+        # on blank frames harm what the agent learned?)
         returns = evaluate(agent, run, tr.eval_episodes, greedy=True, trained_steps=run.steps)
-        rows.append({"strategy": strategy, "steps": summary["steps"],
+        unblanked = evaluate(agent, clean, tr.eval_episodes, greedy=True)
+        rows.append({"strategy": strategy, "seed": run.seed, "steps": summary["steps"],
                      "updates": summary["updates"], "train_minutes": summary["seconds"] / 60,
                      "episodes": len(returns), "return_mean": float(returns.mean()),
-                     "caught": float((returns > 0).mean()), "this_call_s": time.time() - t0})
+                     "caught": float((returns > 0).mean()),
+                     "caught_clean": float((unblanked > 0).mean()),
+                     "this_call_s": time.time() - t0})
         print(json.dumps({k: round(v, 3) if isinstance(v, float) else v
                           for k, v in rows[-1].items()}), flush=True)
     return _write_table(args.table or os.path.join(args.out, "table.csv"), rows,
                         f"python -m minidreamer blackouts --preset {preset.name} --out {args.out} "
                         f"--steps {run.steps} --schedule {blackout_spec(run.blackout)} "
-                        f"--strategies {' '.join(args.strategies)}", start)
+                        f"--strategies {' '.join(args.strategies)} --seed {run.seed}", start)
 
 
 def _write_table(path: str, rows: list[dict], command: str, start: float) -> dict:

@@ -187,8 +187,12 @@ def small() -> Preset:
     # Notebook 04: a lighter transformer (inner 256) and an 8-step horizon (episodes are <= 9
     # steps) for its seven runs; the GRU reached 0.66 / 0.18 success at memory 1 / 7 after 6000
     # steps in the calibration run, still rising.
+    # Entropy bonus 3e-3, ten times [DV3]'s: at 3e-4 the transformer agent's actor entropy fell
+    # to the unimix floor within 6000 steps and stayed there (the GRU's recovered). Probe, Catch
+    # height 10 without blackouts, 12k steps, 100 greedy episodes: caught 0.11 at 3e-4, 0.60 at
+    # 3e-3. Both cores get it, so that they stay the same agent.
     agent04 = dataclasses.replace(
-        agent, actor_critic=dataclasses.replace(agent.actor_critic, imag_horizon=8),
+        agent, actor_critic=dataclasses.replace(agent.actor_critic, imag_horizon=8, entropy=3e-3),
         transformer=dataclasses.replace(agent.transformer, inner=256))
     run04 = dataclasses.replace(catch, steps=10_000, prefill=500, eval_every=1000,
                                 eval_episodes=10, checkpoint_every=2000)

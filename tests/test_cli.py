@@ -1,3 +1,4 @@
+import csv
 import json
 import os
 
@@ -56,12 +57,18 @@ def test_worldmodels_bad_flags_are_named(tmp_path):
 def test_blackouts_command_trains_each_strategy_and_writes_its_table(tmp_path, capsys):
     out = str(tmp_path / "bo")
     argv = ["blackouts", "--preset", "tiny", "--out", out, "--strategies", "raw", "mask",
-            "--schedule", "random:0.3:1:2"]
+            "--schedule", "random:0.3:1:2", "--seed", "3"]
     assert main(argv) == 0
     lines = open(os.path.join(out, "table.csv")).read().splitlines()
     assert lines[0].startswith("# python -m minidreamer blackouts --preset tiny")
-    assert "--schedule random:0.3:1:2" in lines[0]
-    assert [row.split(",")[0] for row in lines[2:]] == ["raw", "mask"]
+    assert "--schedule random:0.3:1:2" in lines[0] and "--seed 3" in lines[0]
+    rows = list(csv.DictReader(lines[1:]))
+    assert [row["strategy"] for row in rows] == ["raw", "mask"]
+    assert [row["seed"] for row in rows] == ["3", "3"]
+    for row in rows:  # both scores are fractions of the same number of episodes
+        for key in ("caught", "caught_clean"):
+            assert float(row[key]) * int(row["episodes"]) == pytest.approx(
+                round(float(row[key]) * int(row["episodes"])))
     assert {"raw", "mask"} <= set(os.listdir(out))
     with pytest.raises(ValueError, match=r"blackout 'dark'"):
         main(["blackouts", "--preset", "tiny", "--out", out, "--schedule", "dark"])
