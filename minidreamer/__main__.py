@@ -95,7 +95,10 @@ def build_parser() -> argparse.ArgumentParser:
                     default=["raw", "prior", "mask"], help="blackout strategies to train")
     bo.add_argument("--schedule", default=None, help="the blackout schedule, e.g. "
                     "growing:0.1:1500:100:8 (default: the preset's growing schedule)")
-    bo.add_argument("--seed", type=int, default=0, help="seed of the agents and training")
+    bo.add_argument("--seeds", type=int, nargs="+", default=[0], help="seeds to train each "
+                    "strategy with, one run per seed and strategy (default: 0)")
+    bo.add_argument("--control", action="store_true", help="also train, per seed, the same "
+                    "agent on the same Catch without any blackout (strategy 'control')")
     bo.add_argument("--table", default=None, help="CSV of the results (default: OUT/table.csv)")
     ab = sub.add_parser("ablations", help="notebook 05's Pacman-study ablations: one run per "
                         "variant (decoder off, replay variants), scored after training")
@@ -148,7 +151,10 @@ def ablations(args) -> dict:
 
 
 def blackouts(args) -> dict:
-    """``python -m minidreamer blackouts``: one run per strategy, then a table row for each.
+    """``python -m minidreamer blackouts``: one run per seed and strategy, a table row for each.
+
+    The table is rewritten after every row, so an interrupted call keeps what it finished (and a
+    rerun reuses the finished runs in ``--out``).
 
     Introduced in: notebooks/04_transformer.ipynb
     """
@@ -165,31 +171,37 @@ def blackouts(args) -> dict:
     if steps < 1:
         raise ValueError(f"--steps must be >= 1, got {steps}")
     run = X.blackout_task(dataclasses.replace(tr, strategy_steps=steps))
-    run = dataclasses.replace(run, seed=args.seed)
     if args.schedule is not None:
         run = dataclasses.replace(run, blackout=parse_blackout(args.schedule))
-    clean = dataclasses.replace(run, blackout=None)
+    table = args.table or os.path.join(args.out, "table.csv")
+    command = (f"python -m minidreamer blackouts --preset {preset.name} --out {args.out} "
+               f"--steps {run.steps} --schedule {blackout_spec(run.blackout)} --strategies "
+               f"{' '.join(args.strategies)} --seeds {' '.join(map(str, args.seeds))}"
+               + " --control" * args.control)
     start, rows = time.time(), []
-    for strategy in args.strategies:
-        config = X.core(tr.agent, "transformer", tr.long_memory, blackout=strategy)
-        t0 = time.time()
-        agent, summary = X.train(config, run, os.path.join(args.out, strategy))
-        # scored twice: under the final schedule (robustness), and on clean frames (did training
-        # on blank frames harm what the agent learned?)
-        returns = evaluate(agent, run, tr.eval_episodes, greedy=True, trained_steps=run.steps)
-        unblanked = evaluate(agent, clean, tr.eval_episodes, greedy=True)
-        rows.append({"strategy": strategy, "seed": run.seed, "steps": summary["steps"],
-                     "updates": summary["updates"], "train_minutes": summary["seconds"] / 60,
-                     "episodes": len(returns), "return_mean": float(returns.mean()),
-                     "caught": float((returns > 0).mean()),
-                     "caught_clean": float((unblanked > 0).mean()),
-                     "this_call_s": time.time() - t0})
-        print(json.dumps({k: round(v, 3) if isinstance(v, float) else v
-                          for k, v in rows[-1].items()}), flush=True)
-    return _write_table(args.table or os.path.join(args.out, "table.csv"), rows,
-                        f"python -m minidreamer blackouts --preset {preset.name} --out {args.out} "
-                        f"--steps {run.steps} --schedule {blackout_spec(run.blackout)} "
-                        f"--strategies {' '.join(args.strategies)} --seed {run.seed}", start)
+    for seed in args.seeds:
+        for strategy in args.strategies + ["control"] * args.control:
+            seeded = dataclasses.replace(run, seed=seed)
+            trained = dataclasses.replace(seeded, blackout=None) if strategy == "control" else seeded
+            config = X.core(tr.agent, "transformer", tr.long_memory,
+                            blackout="raw" if strategy == "control" else strategy)
+            t0 = time.time()
+            agent, summary = X.train(config, trained, os.path.join(args.out, f"{strategy}-{seed}"))
+            # scored twice: under the final schedule (robustness), and without blackouts (did
+            # training on blank frames harm what the agent learned?)
+            returns = evaluate(agent, seeded, tr.eval_episodes, greedy=True, trained_steps=steps)
+            clean = evaluate(agent, dataclasses.replace(seeded, blackout=None), tr.eval_episodes,
+                             greedy=True)
+            rows.append({"strategy": strategy, "seed": seed, "steps": summary["steps"],
+                         "updates": summary["updates"], "train_minutes": summary["seconds"] / 60,
+                         "episodes": len(returns), "return_mean": float(returns.mean()),
+                         "caught": float((returns > 0).mean()),
+                         "caught_clean": float((clean > 0).mean()),
+                         "this_call_s": time.time() - t0})
+            print(json.dumps({k: round(v, 3) if isinstance(v, float) else v
+                              for k, v in rows[-1].items()}), flush=True)
+            result = _write_table(table, rows, command, start)
+    return result
 
 
 def _write_table(path: str, rows: list[dict], command: str, start: float) -> dict:

@@ -5,6 +5,7 @@ import os
 import pytest
 
 from minidreamer.__main__ import build_parser, main
+from minidreamer.run import read_metrics
 
 
 def test_help_documents_every_flag(capsys):
@@ -57,19 +58,24 @@ def test_worldmodels_bad_flags_are_named(tmp_path):
 def test_blackouts_command_trains_each_strategy_and_writes_its_table(tmp_path, capsys):
     out = str(tmp_path / "bo")
     argv = ["blackouts", "--preset", "tiny", "--out", out, "--strategies", "raw", "mask",
-            "--schedule", "random:0.3:1:2", "--seed", "3"]
+            "--schedule", "random:0.3:1:2", "--seeds", "3", "4", "--control"]
     assert main(argv) == 0
     lines = open(os.path.join(out, "table.csv")).read().splitlines()
     assert lines[0].startswith("# python -m minidreamer blackouts --preset tiny")
-    assert "--schedule random:0.3:1:2" in lines[0] and "--seed 3" in lines[0]
+    assert "--schedule random:0.3:1:2" in lines[0] and "--seeds 3 4 --control" in lines[0]
     rows = list(csv.DictReader(lines[1:]))
-    assert [row["strategy"] for row in rows] == ["raw", "mask"]
-    assert [row["seed"] for row in rows] == ["3", "3"]
+    assert [(row["strategy"], row["seed"]) for row in rows] == [
+        ("raw", "3"), ("mask", "3"), ("control", "3"), ("raw", "4"), ("mask", "4"),
+        ("control", "4")]
+    assert {f"{s}-{seed}" for s in ("raw", "mask", "control") for seed in (3, 4)} == set(
+        os.listdir(out)) - {"table.csv"}
     for row in rows:  # both scores are fractions of the same number of episodes
         for key in ("caught", "caught_clean"):
             assert float(row[key]) * int(row["episodes"]) == pytest.approx(
                 round(float(row[key]) * int(row["episodes"])))
-    assert {"raw", "mask"} <= set(os.listdir(out))
+    # the control run trained without blackouts; the others under the schedule
+    assert "blackout_limit" not in read_metrics(os.path.join(out, "control-3"))
+    assert max(read_metrics(os.path.join(out, "raw-3"))["blackout_limit"]) > 0
     with pytest.raises(ValueError, match=r"blackout 'dark'"):
         main(["blackouts", "--preset", "tiny", "--out", out, "--schedule", "dark"])
     with pytest.raises(ValueError, match=r"--steps must be >= 1, got 0"):
