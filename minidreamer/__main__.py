@@ -181,10 +181,10 @@ def blackouts(args) -> dict:
     start, rows = time.time(), []
     for seed in args.seeds:
         for strategy in args.strategies + ["control"] * args.control:
-            seeded = dataclasses.replace(run, seed=seed)
-            trained = dataclasses.replace(seeded, blackout=None) if strategy == "control" else seeded
+            seeded, control = dataclasses.replace(run, seed=seed), strategy == "control"
+            trained = dataclasses.replace(seeded, blackout=None) if control else seeded
             config = X.core(tr.agent, "transformer", tr.long_memory,
-                            blackout="raw" if strategy == "control" else strategy)
+                            blackout="raw" if control else strategy)
             t0 = time.time()
             agent, summary = X.train(config, trained, os.path.join(args.out, f"{strategy}-{seed}"))
             # scored twice: under the final schedule (robustness), and without blackouts (did
