@@ -170,6 +170,8 @@ def blackouts(args) -> dict:
     steps = tr.strategy_steps if args.steps is None else args.steps
     if steps < 1:
         raise ValueError(f"--steps must be >= 1, got {steps}")
+    if min(args.seeds) < 0:
+        raise ValueError(f"--seeds must be >= 0, got {min(args.seeds)}")
     run = X.blackout_task(dataclasses.replace(tr, strategy_steps=steps))
     if args.schedule is not None:
         run = dataclasses.replace(run, blackout=parse_blackout(args.schedule))

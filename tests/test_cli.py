@@ -80,6 +80,8 @@ def test_blackouts_command_trains_each_strategy_and_writes_its_table(tmp_path, c
         main(["blackouts", "--preset", "tiny", "--out", out, "--schedule", "dark"])
     with pytest.raises(ValueError, match=r"--steps must be >= 1, got 0"):
         main(["blackouts", "--preset", "tiny", "--out", out, "--steps", "0"])
+    with pytest.raises(ValueError, match=r"--seeds must be >= 0, got -1"):
+        main(["blackouts", "--preset", "tiny", "--out", out, "--seeds", "0", "-1"])
     with pytest.raises(ValueError, match=r"RunConfig.steps must be >= 1, got 0"):
         main(["train", "--env", "minidreamer/Catch-v0", "--preset", "tiny", "--out", out,
               "--steps", "0"])
