@@ -155,7 +155,10 @@ class Actor(nn.Module):
         self.net = MLP(feature_size, out, config.units, config.layers)
 
     def forward(self, features: torch.Tensor):
-        out = self.net(features)
+        return self.dist(self.net(features))
+
+    def dist(self, out: torch.Tensor):
+        """The action distribution from the network's outputs ``(..., A)`` or ``(..., 2A)``."""
         if self.discrete:
             return OneHotCategorical(out, unimix=self.config.unimix)
         mean, std = out.chunk(2, -1)
@@ -185,15 +188,15 @@ class Critic(nn.Module):
         """The mean value in raw return units. Shapes: ``(..., F) -> (...)``."""
         return twohot_mean((self.slow if slow else self.net)(features), self.bins)
 
-    def loss(self, features: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
-        """Per-step critic loss: two-hot CE to the returns, and to the slow critic's values.
+    def loss(self, logits: torch.Tensor, returns: torch.Tensor,
+             slow_value: torch.Tensor) -> torch.Tensor:
+        """Per-step critic loss: two-hot CE of its ``logits`` to the returns and to the values of
+        the slow critic (``self.value(features, slow=True)`` on the same states).
 
-        Shapes: features ``(N, H, F)``, returns ``(N, H)`` -> ``(N, H)``.
+        Shapes: logits ``(N, H, bins)``, returns and slow_value ``(N, H)`` -> ``(N, H)``.
         """
-        logits = self.net(features)
         loss = twohot_loss(logits, symlog(returns.detach()), self.bins)
-        slow_value = self.value(features, slow=True).detach()
-        reg = twohot_loss(logits, symlog(slow_value), self.bins)
+        reg = twohot_loss(logits, symlog(slow_value.detach()), self.bins)
         return loss + self.config.slow_critic_reg * reg
 
     @torch.no_grad()
@@ -217,9 +220,11 @@ class ActorCritic(nn.Module):
         self.actor = Actor(config, feature_size, action_size, discrete)
         self.critic = Critic(config, feature_size)
         self.norm = ReturnNorm(config.return_decay)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), config.actor_lr, eps=1e-5)
+        # fused: one kernel over all parameters (the default loops over them; 4x slower on CPU)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), config.actor_lr, eps=1e-5,
+                                          fused=True)
         self.critic_opt = torch.optim.Adam(self.critic.net.parameters(), config.critic_lr,
-                                           eps=1e-5)
+                                           eps=1e-5, fused=True)
 
     def policy(self, state, greedy: bool = False) -> torch.Tensor:
         """An action for each state: sampled, or the mode with ``greedy``."""
@@ -245,16 +250,30 @@ class ActorCritic(nn.Module):
         c = self.config
         states, actions = self.imagine(world_model, start)  # (N, H+1, ...), (N, H+1, A)
         feat = states.features()  # (N, H+1, F)
-        reward = world_model.reward(feat[:, 1:])  # (N, H): reward of reaching s_{t+1}
-        cont = world_model.cont(feat[:, 1:])  # (N, H)
-        value = self.critic.value(feat)  # (N, H+1)
+        # Each head reads all H+1 states and its output is sliced: a slice of `feat` itself is not
+        # contiguous, and a Linear layer on it copied it first (a third slower at the port sizes).
+        if self.discrete:
+            # REINFORCE: no gradient flows through the dream, so rewards, continues and values are
+            # labels, computed without autograd; the critic's logits serve both its values here
+            # and its loss below (one pass of the critic, not two).
+            with torch.no_grad():
+                reward = world_model.reward(feat)[:, 1:]  # (N, H): reward of reaching s_{t+1}
+                cont = world_model.cont(feat)[:, 1:]  # (N, H)
+            critic_logits = self.critic.net(feat)  # (N, H+1, bins)
+            value = twohot_mean(critic_logits.detach(), self.critic.bins)  # (N, H+1)
+        else:
+            # backprop through the dynamics: the return's gradient reaches the actor through
+            # rewards, continues and values, so they keep their graph
+            reward, cont = world_model.reward(feat)[:, 1:], world_model.cont(feat)[:, 1:]
+            value = self.critic.value(feat)
+            critic_logits = self.critic.net(feat.detach())
         ret = lambda_return(reward, cont, value, c.discount, c.lambda_)  # (N, H)
         # A dream that the model says has ended should count less: weight_t = prod_{k<=t} c_k,
         # with c_0 the true continue flag of the replayed start.
         alive = torch.cat([start_cont[:, None], cont[:, :-1]], 1)
         weight = torch.cumprod(alive, 1).detach()  # (N, H)
         scale = self.norm.update(ret)
-        dist = self.actor(feat[:, :-1].detach() if self.discrete else feat[:, :-1])
+        dist = self.actor.dist(self.actor.net(feat)[:, :-1])  # the actions taken in s_0..s_{H-1}
         entropy = dist.entropy()  # (N, H)
         if self.discrete:
             # [DV3] REINFORCE: -sg((R - v) / max(1, S)) log pi(a | s) - eta H[pi]
@@ -265,7 +284,9 @@ class ActorCritic(nn.Module):
             adv = (ret - value[:, :-1].detach()) / scale
             objective = adv
         actor_loss = -(weight * (objective + c.entropy * entropy)).mean()
-        critic_loss = (weight * self.critic.loss(feat[:, :-1].detach(), ret)).mean()
+        with torch.no_grad():
+            slow_value = self.critic.value(feat, slow=True)[:, :-1]
+        critic_loss = (weight * self.critic.loss(critic_logits[:, :-1], ret, slow_value)).mean()
         self._step(self.actor_opt, actor_loss, self.actor.parameters())
         self._step(self.critic_opt, critic_loss, self.critic.net.parameters())
         self.critic.update_slow()

@@ -71,7 +71,7 @@ class Dreamer(torch.nn.Module):
         feature_size = self.world_model.dynamics.config.feature_size
         self.actor_critic = ActorCritic(config.actor_critic, feature_size, A, self.discrete)
         self.wm_opt = torch.optim.Adam(self.world_model.parameters(), config.world_model.lr,
-                                       eps=1e-8)
+                                       eps=1e-8, fused=True)  # fused: see ActorCritic
         self.state, self.prev_action = None, None
 
     @property

@@ -84,16 +84,21 @@ def twohot_encode(y_symlog: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
 
     Introduced in: notebooks/02_rssm.ipynb
     """
-    bins = bins.to(y_symlog)
+    k, w_k, w_k1 = _twohot_neighbours(y_symlog, bins)
     num_bins = bins.shape[-1]
+    return F.one_hot(k, num_bins) * w_k[..., None] + F.one_hot(k + 1, num_bins) * w_k1[..., None]
+
+
+def _twohot_neighbours(y_symlog: torch.Tensor, bins: torch.Tensor):
+    """The two bins around each value and their weights: ``(k, w_k, w_{k+1})``, each ``(...)``."""
+    bins = bins.to(y_symlog)
     y = y_symlog.clamp(bins[0], bins[-1])
     # k: the bin at or just below y, so that b_k <= y <= b_{k+1} (the top edge uses the last pair)
-    k = (torch.bucketize(y, bins, right=True) - 1).clamp(0, num_bins - 2)
+    k = (torch.bucketize(y, bins, right=True) - 1).clamp(0, bins.shape[-1] - 2)
     b_k, b_k1 = bins[k], bins[k + 1]
     # [DV3 Eq. 9] twohot(y)_k = |b_{k+1} - y| / |b_{k+1} - b_k|, twohot(y)_{k+1} = |b_k - y| / ...
     w_k1 = (y - b_k) / (b_k1 - b_k)
-    w_k = 1 - w_k1
-    return F.one_hot(k, num_bins) * w_k[..., None] + F.one_hot(k + 1, num_bins) * w_k1[..., None]
+    return k, 1 - w_k1, w_k1
 
 
 def twohot_decode(probs: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
@@ -133,9 +138,13 @@ def twohot_loss(logits: torch.Tensor, target_symlog: torch.Tensor,
 
     Introduced in: notebooks/02_rssm.ipynb
     """
-    target = twohot_encode(target_symlog.detach(), bins)  # (..., N)
-    # [DV3] L = -twohot(y)^T log softmax(logits)
-    return -(target * logits.log_softmax(-1)).sum(-1)
+    # [DV3] L = -twohot(y)^T log softmax(logits). twohot(y) has two non-zero entries, so the sum
+    # reads two log-probabilities instead of building the (..., N) encoding: the same loss, and
+    # in the actor-critic (N = 255 bins over 1024 x 15 imagined steps) a tenth of the time.
+    k, w_k, w_k1 = _twohot_neighbours(target_symlog.detach(), bins)
+    log_p = logits.log_softmax(-1)
+    pair = torch.stack([k, k + 1], -1)  # (..., 2)
+    return -(torch.stack([w_k, w_k1], -1) * log_p.gather(-1, pair)).sum(-1)
 
 
 def unimix_logits(logits: torch.Tensor, unimix: float = 0.01) -> torch.Tensor:
@@ -169,8 +178,12 @@ def sample_straight_through(logits: torch.Tensor) -> torch.Tensor:
     """
     probs = logits.softmax(-1)
     num_classes = probs.shape[-1]
-    flat = probs.detach().reshape(-1, num_classes)  # (..., V) -> (M, V)
-    index = torch.multinomial(flat, 1).reshape(probs.shape[:-1])  # (M, 1) -> (...)
+    # Inverse-CDF sampling: the class whose slice of the cumulative sum holds a uniform u. The
+    # same distribution as torch.multinomial(probs, 1), which draws one exponential per class and
+    # took ten times as long here (1024 x 32 latents per imagined step).
+    cdf = probs.detach().cumsum(-1)  # (..., V)
+    u = torch.rand_like(cdf[..., :1]) * cdf[..., -1:]  # (..., 1), uniform on [0, total mass)
+    index = torch.searchsorted(cdf, u, right=True).squeeze(-1).clamp(max=num_classes - 1)
     sample = F.one_hot(index, num_classes).to(probs)
     # [DV2 Alg. 1] z = sample + (probs - sg(probs)); the bracket is exactly 0 in the forward pass
     return sample + (probs - probs.detach())

@@ -208,12 +208,14 @@ class RSSM(nn.Module):
         Shapes: embed ``(B, T, E)``, action ``(B, T, A)``, is_first ``(B, T)`` bool ->
         post, prior with tensors ``(B, T, ...)``.
         """
-        B, T = embed.shape[:2]
-        state = self.initial(B) if state is None else state
+        state = self.initial(embed.shape[0]) if state is None else state
         prev_action = torch.cat([torch.zeros_like(action[:, :1]), action[:, :-1]], 1)  # (B, T, A)
         posts, priors = [], []
-        for t in range(T):
-            state, prior = self.obs_step(state, prev_action[:, t], embed[:, t], is_first[:, t])
+        # unbind, not [:, t]: the backward pass of T unbinds is one stack, while that of T
+        # slices adds T zero-padded copies of the whole (B, T, E) gradient
+        steps = zip(prev_action.unbind(1), embed.unbind(1), is_first.unbind(1))
+        for prev, emb, first in steps:
+            state, prior = self.obs_step(state, prev, emb, first)
             posts.append(state)
             priors.append(prior)
         return State.stack(posts), State.stack(priors)

@@ -83,7 +83,7 @@ def test_critic_targets_and_slow_copy():
     opt = torch.optim.Adam(critic.net.parameters(), 1e-2)
     target = torch.full((2, 3), 5.0)
     for _ in range(200):
-        loss = critic.loss(feats, target).mean()
+        loss = critic.loss(critic.net(feats), target, critic.value(feats, slow=True)).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -232,6 +232,25 @@ def test_sample_frequencies_match_probabilities():
     assert torch.allclose(freq, dist.probs[0], atol=0.015)
 
 
+def test_sample_never_draws_a_zero_probability_class_and_keeps_each_variable_apart():
+    torch.manual_seed(0)
+    probs = torch.tensor([[0.5, 0.0, 0.5, 0.0], [0.0, 0.0, 0.0, 1.0]])  # (S=2, V=4)
+    logits = probs.clamp(min=1e-30).log().expand(5000, 2, 4)
+    sample = sample_straight_through(logits)  # (5000, 2, 4)
+    freq = sample.mean(0)
+    assert sample.sum(-1).eq(1).all()
+    assert freq[0, 1] == 0 and freq[0, 3] == 0 and freq[1, 3] == 1
+    assert abs(freq[0, 0].item() - 0.5) < 0.03
+
+
+def test_twohot_loss_clips_targets_beyond_the_bins_like_the_encoding():
+    bins = twohot_bins(11, low=-2.0, high=2.0)
+    logits = torch.randn(4, 11)
+    y = torch.tensor([-7.0, -2.0, 2.0, 9.0])
+    expected = -(twohot_encode(y, bins) * logits.log_softmax(-1)).sum(-1)
+    assert torch.allclose(twohot_loss(logits, y, bins), expected, atol=1e-6)
+
+
 def test_mode_log_prob_entropy():
     torch.manual_seed(0)
     raw = torch.randn(7, 5)  # (B, A): a discrete actor
