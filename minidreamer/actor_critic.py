@@ -32,7 +32,7 @@ from torch import nn
 
 from minidreamer.distributions import OneHotCategorical, symlog, twohot_bins, twohot_loss
 from minidreamer.distributions import twohot_mean
-from minidreamer.nn import MLP
+from minidreamer.nn import MLP, one_hot_features
 
 
 @dataclasses.dataclass(frozen=True)
@@ -249,13 +249,14 @@ class ActorCritic(nn.Module):
         """
         c = self.config
         states, actions = self.imagine(world_model, start)  # (N, H+1, ...), (N, H+1, A)
-        feat = states.features()  # (N, H+1, F)
         # Each head reads all H+1 states and its output is sliced: a slice of `feat` itself is not
         # contiguous, and a Linear layer on it copied it first (a third slower at the port sizes).
         if self.discrete:
             # REINFORCE: no gradient flows through the dream, so rewards, continues and values are
             # labels, computed without autograd; the critic's logits serve both its values here
-            # and its loss below (one pass of the critic, not two).
+            # and its loss below (one pass of the critic, not two). The dream's z are one-hot
+            # samples, so the heads read them as lookups (nn.FeatureLinear): the same numbers.
+            feat = one_hot_features(states.deter, states.stoch)  # h (N, H+1, D), z's classes
             with torch.no_grad():
                 reward = world_model.reward(feat)[:, 1:]  # (N, H): reward of reaching s_{t+1}
                 cont = world_model.cont(feat)[:, 1:]  # (N, H)
@@ -264,6 +265,7 @@ class ActorCritic(nn.Module):
         else:
             # backprop through the dynamics: the return's gradient reaches the actor through
             # rewards, continues and values, so they keep their graph
+            feat = states.features()  # (N, H+1, F)
             reward, cont = world_model.reward(feat)[:, 1:], world_model.cont(feat)[:, 1:]
             value = self.critic.value(feat)
             critic_logits = self.critic.net(feat.detach())
@@ -285,7 +287,7 @@ class ActorCritic(nn.Module):
             objective = adv
         actor_loss = -(weight * (objective + c.entropy * entropy)).mean()
         with torch.no_grad():
-            slow_value = self.critic.value(feat, slow=True)[:, :-1]
+            slow_value = self.critic.value(feat, slow=True)[:, :-1]  # feat: either form
         critic_loss = (weight * self.critic.loss(critic_logits[:, :-1], ret, slow_value)).mean()
         self._step(self.actor_opt, actor_loss, self.actor.parameters())
         self._step(self.critic_opt, critic_loss, self.critic.net.parameters())

@@ -24,7 +24,10 @@ Introduced in: notebooks/00_start_here.ipynb
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 MIN_SIZE, MAX_SIZE = 8, 256
@@ -49,10 +52,58 @@ def check_image_size(size: int) -> int:
     return size.bit_length() - 3  # log2(size / 4)
 
 
+class OneHotFeatures(NamedTuple):
+    """Model features ``cat(h, flatten(z))`` of a one-hot latent z, kept as h and z's classes.
+
+    ``columns[..., s] = s * V + k_s``: the column of ``flatten(z)`` that holds variable s's 1.
+    An ``MLP`` reads it like the features tensor; its first layer then looks the columns up
+    (``FeatureLinear``). Only for a z that is exactly one-hot and needs no gradient.
+
+    Introduced in: notebooks/03_dreamer.ipynb
+    """
+
+    dense: torch.Tensor  # (..., D): h
+    columns: torch.Tensor  # (..., S) long
+
+
+def one_hot_features(deter: torch.Tensor, stoch: torch.Tensor) -> OneHotFeatures:
+    """``OneHotFeatures`` of a state's ``deter (..., D)`` and one-hot ``stoch (..., S, V)``.
+
+    Introduced in: notebooks/03_dreamer.ipynb
+    """
+    S, V = stoch.shape[-2:]
+    offsets = V * torch.arange(S, device=stoch.device)  # (S,)
+    return OneHotFeatures(deter, stoch.argmax(-1) + offsets)
+
+
+class FeatureLinear(nn.Linear):
+    """A Linear layer that also reads ``OneHotFeatures``, as a table lookup.
+
+        W [h, z] = W_h h + W_z z = W_h h + sum_s W_z[:, s V + k_s]      (z one-hot)
+
+    With DreamerV3's 32 x 32 latents this turns a product with 1024 columns into 32 added
+    columns: the actor-critic's heads read 1024 x 16 imagined states five times per update.
+
+    Introduced in: notebooks/03_dreamer.ipynb
+    """
+
+    def forward(self, x):
+        if not isinstance(x, OneHotFeatures):
+            return super().forward(x)
+        D, S = x.dense.shape[-1], x.columns.shape[-1]
+        out = x.dense @ self.weight[:, :D].T  # (..., D) -> (..., out)
+        # (S*V, out): one row per column of flatten(z); contiguous, or embedding_bag is 25x slower
+        table = self.weight[:, D:].T.contiguous()
+        picked = F.embedding_bag(x.columns.reshape(-1, S), table, mode="sum")  # (M, out)
+        out = out + picked.reshape(out.shape)
+        return out if self.bias is None else out + self.bias
+
+
 class MLP(nn.Module):
     """``layers`` hidden layers of ``Linear -> LayerNorm -> SiLU``, then a linear head.
 
-    With ``out_size=None`` there is no head: the module returns the last hidden features.
+    With ``out_size=None`` there is no head: the module returns the last hidden features. The
+    input may also be ``OneHotFeatures`` (see ``FeatureLinear``).
 
     Shapes: ``(..., in_size) -> (..., out_size)``.
 
@@ -63,10 +114,11 @@ class MLP(nn.Module):
         super().__init__()
         blocks, width = [], in_size
         for _ in range(layers):
-            blocks += [nn.Linear(width, hidden, bias=False), nn.LayerNorm(hidden), nn.SiLU()]
+            linear = FeatureLinear if not blocks else nn.Linear  # the first reads OneHotFeatures
+            blocks += [linear(width, hidden, bias=False), nn.LayerNorm(hidden), nn.SiLU()]
             width = hidden
         if out_size is not None:
-            blocks.append(nn.Linear(width, out_size))
+            blocks.append((FeatureLinear if not blocks else nn.Linear)(width, out_size))
             width = out_size
         self.net = nn.Sequential(*blocks)
         self.out_size = width

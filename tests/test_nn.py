@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from minidreamer.nn import MLP, ConvDecoder, ConvEncoder, check_image_size
+from minidreamer.nn import MLP, ConvDecoder, ConvEncoder, check_image_size, one_hot_features
 
 
 @pytest.mark.parametrize("size,layers", [(8, 1), (16, 2), (32, 3), (64, 4), (128, 5)])
@@ -38,7 +38,8 @@ def test_encoder_rejects_wrong_image_shape():
 def test_mlp_layernorm_silu_and_head():
     mlp = MLP(7, 3, hidden=16, layers=2)
     kinds = [type(m).__name__ for m in mlp.net]
-    assert kinds == ["Linear", "LayerNorm", "SiLU", "Linear", "LayerNorm", "SiLU", "Linear"]
+    assert kinds == ["FeatureLinear", "LayerNorm", "SiLU", "Linear", "LayerNorm", "SiLU", "Linear"]
+    assert isinstance(mlp.net[0], torch.nn.Linear)  # a Linear that also reads OneHotFeatures
     assert mlp(torch.zeros(4, 6, 7)).shape == (4, 6, 3)
     features = MLP(7, None, hidden=16, layers=1)
     assert features.out_size == 16 and features(torch.zeros(2, 7)).shape == (2, 16)
@@ -58,3 +59,20 @@ def test_decoder_can_fit_a_single_image():
         loss.backward()
         opt.step()
     assert loss.item() < 1e-3
+
+
+def test_an_mlp_reads_one_hot_features_as_it_reads_the_features_tensor():
+    torch.manual_seed(0)
+    mlp = MLP(16 + 4 * 8, 5, hidden=32, layers=2)
+    deter = torch.randn(3, 7, 16)
+    stoch = torch.nn.functional.one_hot(torch.randint(0, 8, (3, 7, 4)), 8).float()  # (..., S, V)
+    dense = mlp(torch.cat([deter, stoch.flatten(-2)], -1))
+    lookup = mlp(one_hot_features(deter, stoch))
+    assert torch.allclose(dense, lookup, atol=1e-5)
+    grads = []
+    for out in (dense, lookup):
+        mlp.zero_grad()
+        out.square().sum().backward(retain_graph=True)
+        grads.append([p.grad.clone() for p in mlp.parameters()])
+    for a, b in zip(*grads):
+        assert torch.allclose(a, b, atol=1e-4)
