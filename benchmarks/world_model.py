@@ -47,7 +47,10 @@ def reference_loss(model: WorldModel, obs, action, reward, is_first, is_terminal
         embed = model.encoder(x)
         logits = dyn.post_net(torch.cat([prior.deter, embed], -1)).view(-1, S, V)
         probs = 0.99 * logits.softmax(-1) + 0.01 / V
-        sample = F.one_hot(Categorical(probs=probs).sample(), V).float()
+        # inverse-CDF draw, written out: the number of cumulative sums at or below a uniform
+        cdf = probs.detach().cumsum(-1)
+        u = torch.rand(*cdf.shape[:-1], 1) * cdf[..., -1:]
+        sample = F.one_hot((cdf <= u).sum(-1).clamp(max=V - 1), V).float()
         stoch = sample + probs - probs.detach()
         state = State(prior.deter, stoch, probs.log())
         feat = state.features()
