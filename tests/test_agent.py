@@ -39,6 +39,16 @@ def test_one_update_changes_every_parameter_group():
         assert changed and any(changed), group
 
 
+def test_the_discrete_update_refuses_start_states_that_are_not_one_hot():
+    torch.manual_seed(0)
+    agent, _, _ = catch_agent_and_replay()
+    wm, ac = agent.world_model, agent.actor_critic
+    start = wm.dynamics.initial(5)
+    start = type(start)(start.deter, torch.rand_like(start.stoch), start.logits)  # not one-hot
+    with pytest.raises(ValueError, match="not one-hot"):
+        ac.update(wm, start, torch.ones(5))
+
+
 def test_continuous_actions_learn_through_the_dynamics():
     torch.manual_seed(0)
     env = make_env("minidreamer/Road-v0", size=16)
