@@ -139,8 +139,8 @@ def twohot_loss(logits: torch.Tensor, target_symlog: torch.Tensor,
     Introduced in: notebooks/02_rssm.ipynb
     """
     # [DV3] L = -twohot(y)^T log softmax(logits). twohot(y) has two non-zero entries, so the sum
-    # reads two log-probabilities instead of building the (..., N) encoding: the same loss, and
-    # in the actor-critic (N = 255 bins over 1024 x 15 imagined steps) a tenth of the time.
+    # reads two log-probabilities instead of building the (..., N) encoding: the same loss in
+    # half the time (255 bins over 1024 x 15 imagined steps, forward and backward: 17 vs 36 ms).
     k, w_k, w_k1 = _twohot_neighbours(target_symlog.detach(), bins)
     log_p = logits.log_softmax(-1)
     pair = torch.stack([k, k + 1], -1)  # (..., 2)
