@@ -172,6 +172,38 @@ class ConvEncoder(nn.Module):
         return self.net(x).reshape(*lead, self.out_size)  # (N, E) -> (..., E)
 
 
+# The kernel tap of a stride-2, kernel-4, padding-1 transposed conv that output phase a (the row
+# 2m + a) takes from input row m + d - 1, d = 0, 1, 2, in a kernel zero-padded by one on each side.
+_PHASE_TAPS = torch.tensor([[4, 2, 0], [5, 3, 1]])  # (phase a, offset d) -> padded kernel index
+
+
+class SubpixelConvTranspose2d(nn.ConvTranspose2d):
+    """``ConvTranspose2d(kernel 4, stride 2, padding 1)`` computed as a 3x3 conv + pixel shuffle.
+
+    Each output pixel ``(2m + a, 2n + b)`` of the transposed conv reads a 2x2 patch of inputs
+    around ``(m, n)`` through its own four kernel taps. So the same map is one ordinary conv of
+    kernel 3 with ``4 * C_out`` outputs, one per phase ``(a, b)``, whose results are interleaved
+    by ``pixel_shuffle`` ("sub-pixel convolution", Shi et al. 2016, arXiv:1609.05158). Same
+    parameters, same numbers (to float rounding). It is here for speed only: on CPU, PyTorch's
+    transposed conv with one output channel is slow (notebook 03's decoder: the 8 -> 1 layer at
+    32x32 took 14.7 ms forward and backward, this 6.7 ms). For many output channels the
+    transposed conv is faster, so the decoder uses this for its last layer only.
+
+    Introduced in: notebooks/03_dreamer.ipynb
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, bias: bool = True):
+        super().__init__(in_channels, out_channels, 4, stride=2, padding=1, bias=bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        taps = _PHASE_TAPS.to(x.device)
+        w = F.pad(self.weight, (1, 1, 1, 1))  # (C_in, C_out, 6, 6)
+        w = w[:, :, taps][..., taps]  # (C_in, C_out, a, dy, b, dx)
+        w = w.permute(1, 2, 4, 0, 3, 5).reshape(-1, self.in_channels, 3, 3)  # (C_out*4, C_in, 3, 3)
+        bias = None if self.bias is None else self.bias.repeat_interleave(4)
+        return F.pixel_shuffle(F.conv2d(x, w, bias, padding=1), 2)  # (N, C_out, 2H, 2W)
+
+
 class ConvDecoder(nn.Module):
     """Feature vectors to images: a linear layer to a 4x4 map, then stride-2 transposed convs.
 
@@ -191,7 +223,10 @@ class ConvDecoder(nn.Module):
         for i in reversed(range(layers)):
             last = i == 0
             out = channels if last else depth * 2 ** (i - 1)
-            blocks.append(nn.ConvTranspose2d(width, out, 4, stride=2, padding=1, bias=last))
+            if last:  # the same layer as the others, computed faster (see its docstring)
+                blocks.append(SubpixelConvTranspose2d(width, out))
+            else:
+                blocks.append(nn.ConvTranspose2d(width, out, 4, stride=2, padding=1, bias=False))
             if not last:
                 blocks += [ChannelNorm(out), nn.SiLU()]
             width = out

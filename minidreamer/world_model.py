@@ -60,6 +60,10 @@ class WorldModelConfig:
     decoder: bool = True  # False: pixels stop shaping the latent (the [Pacman] ablation), see below
     lr: float = 1e-4  # Adam; [DV3] 1e-4 (the calibration on Catch found 1e-3 twice as fast)
     grad_clip: float = 1000.0  # global norm; [DV3] 1000
+    # Pixels x / 255 - pixel_offset; [DV3] 0.5. Notebook 03's Catch agent uses 0 and starts the
+    # decoder's last layer at zero weights (its first image is flat): see ``WorldModel``.
+    pixel_offset: float = 0.5
+    decoder_zero_init: bool = False
     dynamics: str = "gru"  # the core: "gru" (RSSM, [DV3]) or "transformer" ([DwT], notebook 04)
 
     def __post_init__(self):
@@ -68,6 +72,9 @@ class WorldModelConfig:
                              f"got {self.dynamics!r}")
         if not 2 <= self.num_bins <= 4096:
             raise ValueError(f"WorldModelConfig.num_bins must be in 2..4096, got {self.num_bins}")
+        if not 0.0 <= self.pixel_offset <= 1.0:
+            raise ValueError(f"WorldModelConfig.pixel_offset must be in [0, 1] (pixels are "
+                             f"x / 255 - offset), got {self.pixel_offset}")
 
 
 class WorldModel(nn.Module):
@@ -96,6 +103,15 @@ class WorldModel(nn.Module):
         feat = self.dynamics.config.feature_size
         if self.image:
             self.decoder = ConvDecoder(feat, channels, size, c.cnn_depth)
+            # NOTE: a departure from [DV3] when set (notebook 03's Catch agent sets both). On
+            # frames that are mostly black, centring at -0.5 gave every pixel a large input; a
+            # plain conv autoencoder of this library on random Catch frames then sat at the mean
+            # image for hundreds of Adam steps (lr 3e-3), its features nearly equal for every
+            # frame and its encoder's gradient near zero. With black at 0 and a decoder that
+            # starts flat, the same autoencoder drew ball and paddle within 25-75 steps (3
+            # seeds), and the world model within 225 / 275 updates (2 seeds) instead of 625 / 700.
+            if c.decoder_zero_init:
+                nn.init.zeros_(self.decoder.net[-1].weight)
         else:
             self.decoder = MLP(feat, self.obs_shape[0], c.mlp_units, c.mlp_layers)
         self.reward_head = MLP(feat, c.num_bins, c.mlp_units, c.mlp_layers)
@@ -106,7 +122,8 @@ class WorldModel(nn.Module):
         self.register_buffer("bins", twohot_bins(c.num_bins), persistent=False)
 
     def preprocess(self, obs: torch.Tensor) -> torch.Tensor:
-        """uint8 frames to floats in [-0.5, 0.5]; vectors through symlog [DV3].
+        """uint8 frames to floats in [-0.5, 0.5] (``pixel_offset`` 0.5); vectors through symlog
+        [DV3].
 
         Shapes: ``(B, T, *obs_shape)`` -> same.
         """
@@ -114,7 +131,9 @@ class WorldModel(nn.Module):
             raise ValueError(f"observations of shape {tuple(obs.shape)} do not match the "
                              f"encoder's (B, T, {self.obs_shape}); make the env with the size "
                              f"the world model was built for")
-        return obs.float() / 255.0 - 0.5 if self.image else symlog(obs.float())
+        if self.image:
+            return obs.float() / 255.0 - self.config.pixel_offset
+        return symlog(obs.float())
 
     def reward(self, features: torch.Tensor) -> torch.Tensor:
         """The predicted reward: the mean of the two-hot head, back in raw units."""
@@ -232,5 +251,5 @@ def to_observation(model: WorldModel, x: torch.Tensor) -> torch.Tensor:
     Introduced in: notebooks/02_rssm.ipynb
     """
     if model.image:
-        return ((x + 0.5) * 255).clamp(0, 255).to(torch.uint8)
+        return ((x + model.config.pixel_offset) * 255).round().clamp(0, 255).to(torch.uint8)
     return symexp(x)

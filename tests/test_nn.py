@@ -1,6 +1,7 @@
 import pytest
 import torch
 
+from minidreamer import nn
 from minidreamer.nn import MLP, ConvDecoder, ConvEncoder, check_image_size, one_hot_features
 
 
@@ -76,3 +77,25 @@ def test_an_mlp_reads_one_hot_features_as_it_reads_the_features_tensor():
         grads.append([p.grad.clone() for p in mlp.parameters()])
     for a, b in zip(*grads):
         assert torch.allclose(a, b, atol=1e-4)
+
+
+@pytest.mark.parametrize("channels_in, channels_out, side", [(8, 1, 16), (4, 3, 8)])
+def test_subpixel_layer_is_the_transposed_conv_it_replaces(channels_in, channels_out, side):
+    torch.manual_seed(0)
+    fast = nn.SubpixelConvTranspose2d(channels_in, channels_out)
+    plain = torch.nn.ConvTranspose2d(channels_in, channels_out, 4, stride=2, padding=1)
+    plain.load_state_dict(fast.state_dict())  # the same parameters under the same names
+    x = torch.randn(5, channels_in, side, side, requires_grad=True)
+    g = torch.randn(5, channels_out, 2 * side, 2 * side)
+    outs, grads = [], []
+    for layer in (fast, plain):
+        x.grad = None
+        layer.zero_grad()
+        y = layer(x)
+        y.backward(g)
+        outs.append(y.detach())
+        grads.append([x.grad.clone(), layer.weight.grad.clone(), layer.bias.grad.clone()])
+    assert outs[0].shape == (5, channels_out, 2 * side, 2 * side)
+    torch.testing.assert_close(outs[0], outs[1], atol=1e-5, rtol=1e-5)
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4)

@@ -6,7 +6,8 @@ from gymnasium import spaces
 
 from minidreamer.planner import CEMPlanner, PlannerConfig
 from minidreamer.rssm import RSSMConfig
-from minidreamer.world_model import WorldModel, WorldModelConfig, open_loop, world_model_loss
+from minidreamer.world_model import (WorldModel, WorldModelConfig, open_loop, to_observation,
+                                      world_model_loss)
 
 TINY_WM = WorldModelConfig(cnn_depth=4, mlp_units=32, mlp_layers=1, num_bins=31, lr=1e-3)
 TINY_RSSM = RSSMConfig(deter_size=32, stoch_vars=4, stoch_classes=4, hidden=32)
@@ -134,3 +135,29 @@ def test_planner_prefers_the_rewarding_action():
 def test_planner_config_errors():
     with pytest.raises(ValueError, match="elites=40, candidates=32"):
         PlannerConfig(candidates=32, elites=40)
+
+
+@pytest.mark.parametrize("offset", [0.5, 0.0])
+def test_pixel_offset_sets_black_and_to_observation_undoes_it(offset):
+    wm = WorldModel(WorldModelConfig(**{**TINY_WM.__dict__, "pixel_offset": offset}), (1, 16, 16),
+                    3, TINY_RSSM)
+    obs = torch.randint(0, 256, (2, 3, 1, 16, 16), dtype=torch.uint8)
+    obs[0, 0, 0, 0, 0], obs[0, 0, 0, 0, 1] = 0, 255
+    x = wm.preprocess(obs)
+    assert x[0, 0, 0, 0, 0] == -offset and x[0, 0, 0, 0, 1] == 1.0 - offset
+    assert torch.equal(to_observation(wm, x), obs)
+
+
+def test_decoder_zero_init_starts_from_a_flat_image():
+    torch.manual_seed(0)
+    config = WorldModelConfig(**{**TINY_WM.__dict__, "decoder_zero_init": True})
+    wm = WorldModel(config, (1, 16, 16), 3, TINY_RSSM)
+    frames = wm.decode(torch.randn(4, wm.dynamics.config.feature_size))
+    assert torch.allclose(frames, wm.decoder.net[-1].bias.view(1, -1, 1, 1).expand_as(frames))
+    default = WorldModel(TINY_WM, (1, 16, 16), 3, TINY_RSSM)
+    assert default.decode(torch.randn(4, default.dynamics.config.feature_size)).std() > 0
+
+
+def test_pixel_offset_outside_0_1_is_refused():
+    with pytest.raises(ValueError, match="pixel_offset must be in"):
+        WorldModelConfig(pixel_offset=-0.5)
