@@ -9,6 +9,10 @@ Two sizes, measured in one run on this machine:
   (batch 16x64, 32x32 latents, 256 units, CNN depth 16, horizon 15): about 3.5 s per update at
   32x32 images and 4.3-5.0 s at 64x64 (figures from the issue tracker, not rerun here).
 
+At the port's sizes it also prints the update's arithmetic (GFLOP of matrix products and convs)
+and the time that arithmetic alone would take at this machine's best matmul rate: a floor that no
+implementation of the same update reaches on these cores.
+
 No timing is asserted anywhere; this prints what it measures.
 """
 
@@ -64,6 +68,23 @@ def time_parts(agent: Dreamer, batch, updates: int) -> dict[str, float]:
     return out
 
 
+def arithmetic_floor(agent, batch) -> tuple[float, float]:
+    """FLOPs of one full update (matrix products and convolutions, forward and backward, counted
+    by ``torch.utils.flop_counter``) and the fastest this machine could do them: at the rate of
+    one large (2048 x 2048) matrix product, the best case for these cores."""
+    from torch.utils.flop_counter import FlopCounterMode
+    counter = FlopCounterMode(display=False)
+    with counter:
+        agent.train_step(batch)
+    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
+    a @ b  # warm-up
+    t0 = time.perf_counter()
+    for _ in range(10):
+        a @ b
+    rate = 10 * 2 * 2048**3 / (time.perf_counter() - t0)
+    return counter.get_total_flops(), rate
+
+
 def report(label, agent, B, T, size, updates, rng):
     parts = time_parts(agent, fake_batch(B, T, size, 3, rng), updates)
     print(f"\n{label}: batch {B}x{T}, {size}x{size} frames")
@@ -97,6 +118,9 @@ def main():
         parts = report("port sizes", agent, 16, 64, size, max(1, args.updates // 2), rng)
         print(f"  the port at these sizes: {theirs} per update "
               f"(minidreamer: {parts['full update']:.2f} s)")
+        flops, rate = arithmetic_floor(agent, fake_batch(16, 64, size, 3, rng))
+        print(f"  arithmetic: {flops / 1e9:.0f} GFLOP per update; at {rate / 1e9:.0f} GFLOP/s (a "
+              f"2048^3 matmul here) that alone takes {flops / rate:.2f} s")
 
 
 if __name__ == "__main__":
