@@ -197,7 +197,9 @@ def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = ())
     if not os.path.exists(path):
         raise FileNotFoundError(f"no checkpoint at {path!r}")
     data = torch.load(path, map_location=agent.device, weights_only=True)
-    diffs = [d for d in config_diff(data["config"], config_dict(agent.config))
+    # a field added since the checkpoint was written takes its default, which is how it was made
+    saved = config_dict(config_from_dict(data["config"]))
+    diffs = [d for d in config_diff(saved, config_dict(agent.config))
              if d.split(":")[0] not in may_differ]
     if repr(agent.action_space) != data["action_space"]:
         diffs.append(f"action_space: {data['action_space']} -> {agent.action_space!r}")

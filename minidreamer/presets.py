@@ -123,7 +123,10 @@ def tiny() -> Preset:
     run = RunConfig(size=16, num_envs=2, steps=120, prefill=40, train_ratio=16, batch_size=4,
                     seq_len=8, eval_every=60, eval_episodes=2, final_eval_episodes=4,
                     checkpoint_every=120)
-    dreamer = {"minidreamer/*": DreamerRun(agent, run), "ALE/*": DreamerRun(
+    # The tiny games' agent sees its pixels as small's Catch agent does (black at 0, flat decoder)
+    catch_agent = dataclasses.replace(agent, world_model=dataclasses.replace(
+        agent.world_model, pixel_offset=0.0, decoder_zero_init=True))
+    dreamer = {"minidreamer/*": DreamerRun(catch_agent, run), "ALE/*": DreamerRun(
         agent, dataclasses.replace(run, size=64, steps=40, prefill=20, eval_every=40,
                                    eval_episodes=1, replay_capacity=1000))}
     worldmodels = WorldModelsRun(

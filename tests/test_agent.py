@@ -89,6 +89,20 @@ def test_checkpoint_of_another_config_is_refused(tmp_path):
         load_checkpoint(Dreamer(TINY, env.observation_space, spaces.Discrete(4)), path)
 
 
+def test_a_checkpoint_older_than_a_config_field_loads_with_that_fields_default(tmp_path):
+    agent, _, env = catch_agent_and_replay()
+    path = str(tmp_path / "ckpt.pt")
+    save_checkpoint(agent, path)
+    data = torch.load(path, weights_only=True)
+    del data["config"]["world_model"]["pixel_offset"]  # as written before the field existed
+    torch.save(data, path)
+    load_checkpoint(Dreamer(TINY, env.observation_space, env.action_space), path)
+    black_at_0 = AgentConfig(WorldModelConfig(**{**TINY.world_model.__dict__, "pixel_offset": 0.0}),
+                             TINY.rssm, TINY.actor_critic)
+    with pytest.raises(ValueError, match=r"world_model.pixel_offset: 0.5 -> 0.0"):
+        load_checkpoint(Dreamer(black_at_0, env.observation_space, env.action_space), path)
+
+
 def test_unsupported_spaces_are_rejected():
     obs = spaces.Dict({"image": spaces.Box(0, 255, (1, 16, 16), np.uint8)})
     with pytest.raises(ValueError, match="Dict"):
