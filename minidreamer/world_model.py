@@ -61,7 +61,7 @@ class WorldModelConfig:
     lr: float = 1e-4  # Adam; [DV3] 1e-4 (the calibration on Catch found 1e-3 twice as fast)
     grad_clip: float = 1000.0  # global norm; [DV3] 1000
     # Pixels x / 255 - pixel_offset; [DV3] 0.5. Notebook 03's Catch agent uses 0 and starts the
-    # decoder's last layer at zero weights (its first image is flat): see ``WorldModel``.
+    # image decoder's last layer at zero weights (its first image is flat): see ``WorldModel``.
     pixel_offset: float = 0.5
     decoder_zero_init: bool = False
     dynamics: str = "gru"  # the core: "gru" (RSSM, [DV3]) or "transformer" ([DwT], notebook 04)
