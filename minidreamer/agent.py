@@ -197,8 +197,11 @@ def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = ())
     if not os.path.exists(path):
         raise FileNotFoundError(f"no checkpoint at {path!r}")
     data = torch.load(path, map_location=agent.device, weights_only=True)
-    # a field added since the checkpoint was written takes its default, which is how it was made
-    saved = config_dict(config_from_dict(data["config"]))
+    # a field added since the checkpoint was written takes its default, which is how it was made;
+    # a field the code no longer has stays, and is named below as a difference
+    defaults = config_dict(AgentConfig())
+    saved = {**defaults, **{k: {**defaults[k], **v} if isinstance(defaults.get(k), dict) else v
+                            for k, v in data["config"].items()}}
     diffs = [d for d in config_diff(saved, config_dict(agent.config))
              if d.split(":")[0] not in may_differ]
     if repr(agent.action_space) != data["action_space"]:

@@ -101,6 +101,10 @@ def test_a_checkpoint_older_than_a_config_field_loads_with_that_fields_default(t
                              TINY.rssm, TINY.actor_critic)
     with pytest.raises(ValueError, match=r"world_model.pixel_offset: 0.5 -> 0.0"):
         load_checkpoint(Dreamer(black_at_0, env.observation_space, env.action_space), path)
+    data["config"]["world_model"]["retired_field"] = 3  # a field this code does not know
+    torch.save(data, path)
+    with pytest.raises(ValueError, match=r"world_model.retired_field: 3 -> None"):
+        load_checkpoint(Dreamer(TINY, env.observation_space, env.action_space), path)
 
 
 def test_unsupported_spaces_are_rejected():
