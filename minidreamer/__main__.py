@@ -79,6 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
     wm.add_argument("--z-only", action="store_true", help="C sees z only (the ablation)")
     wm.add_argument("--generations", type=int, default=None,
                     help="CMA-ES generations per controller (default: the preset's)")
+    wm.add_argument("--rounds", type=int, default=None,
+                    help="rounds of the iterative procedure (C plays, M relearns, C re-evolves) "
+                         "after the first temperature's C (default: the preset's)")
     wm.add_argument("--eval-episodes", type=int, default=None,
                     help="real episodes per controller (default: the preset's, 100)")
     wm.add_argument("--table", default=None, help="CSV to write the temperature table to "
@@ -229,6 +232,7 @@ def worldmodels(args) -> dict:
 
     from minidreamer import presets
     from minidreamer import worldmodels as W
+    from minidreamer.iterative import iterate
 
     preset = presets.load_preset(args.preset)
     run = preset.worldmodels
@@ -241,23 +245,32 @@ def worldmodels(args) -> dict:
     latents = W.encode(vae, data, args.out)
     rnn, _ = W.train_mdnrnn(run, args.out, data, latents, args.seed)
     starts = W.start_states(data, latents)
-    rows = []
-    for tau in args.temperatures or [run.controller.temperature]:
-        config = dataclasses.replace(run.controller, temperature=tau, use_h=not args.z_only,
-                                     use_c=not args.z_only,
-                                     generations=args.generations or run.controller.generations)
-        r = W.evolve_and_score(run, args.out, vae, rnn, starts, config, args.seed)
-        rows.append({"temperature": tau, "inputs": W.controller_tag(config).split("_")[1],
+    if args.rounds is not None:
+        run = dataclasses.replace(run, rounds=args.rounds)
+    rows, configs = [], []
+
+    def row(config, r, k):
+        rows.append({"temperature": config.temperature,
+                     "inputs": W.controller_tag(config).split("_")[1], "round": k,
                      "dream_mean": r["dream"].mean(), "dream_std": r["dream"].std(),
                      "real_mean": r["real"].mean(), "real_std": r["real"].std(),
                      "episodes": len(r["real"]), "generations": len(r["history"]),
                      "evolve_s": float(r["evolve_s"]), "real_s": float(r["real_s"])})
         print(json.dumps({k: v if k in ("inputs", "temperature") else round(float(v), 1)
                           for k, v in rows[-1].items()}), flush=True)
+
+    for tau in args.temperatures or [run.controller.temperature]:
+        configs.append(dataclasses.replace(
+            run.controller, temperature=tau, use_h=not args.z_only, use_c=not args.z_only,
+            generations=args.generations or run.controller.generations))
+        row(configs[-1], W.evolve_and_score(run, args.out, vae, rnn, starts, configs[-1],
+                                            args.seed), 0)
+    for k, r in enumerate(iterate(run, args.out, vae, configs[0], args.seed), 1):
+        row(configs[0], r, k)
     table = args.table or os.path.join(args.out, "temperatures.csv")
     command = (f"python -m minidreamer worldmodels --preset {preset.name} --out {args.out} "
                f"--table {table} --temperatures {' '.join(str(r['temperature']) for r in rows)}"
-               f"{' --z-only' if args.z_only else ''}"
+               f" --rounds {run.rounds}{' --z-only' if args.z_only else ''}"
                f"{f' --generations {args.generations}' if args.generations else ''}")
     return _write_table(table, rows, command, start)
 

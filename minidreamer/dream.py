@@ -12,6 +12,8 @@ same ``Discrete(3)`` actions, so one controller plays both [WM Sec. 4.3]:
 Evolution needs thousands of dreams per generation, so ``dream_returns`` runs them all at once:
 one batched LSTM step for every candidate's every dream, with finished dreams dropped from the
 batch as they die.
+``play_real`` is the real-game counterpart: several games stepped together through V, C and M,
+for scoring a controller or recording its play (with ``explore_moves``) for the next round of M.
 
 References:
     [WM] Ha & Schmidhuber, "World Models", 2018, arXiv:1803.10122 (Sec. 4.3-4.5).
@@ -197,3 +199,87 @@ def play(env: gymnasium.Env, config: ControllerConfig, params: np.ndarray, episo
             returns[i] += reward
             done = terminated or truncated
     return returns
+
+
+def explore_moves(a: torch.Tensor, hold: np.ndarray, held: np.ndarray, eps: np.ndarray,
+                  rng: np.random.Generator) -> torch.Tensor:
+    """Replace C's moves by the paper's random data policy, a move held 1-10 steps, now and then.
+
+    Where game i holds no random move, one starts with probability ``eps[i]``; while it lasts it
+    replaces C's move. ``hold`` (steps left) and ``held`` (the move) are updated in place. An
+    exploration rule of ours: [WM Sec. 5] leaves it open. Shapes: ``a, hold, held, eps (N,)``.
+
+    Introduced in: notebooks/01_world_models.ipynb
+    """
+    start = (hold == 0) & (rng.uniform(size=len(a)) < eps)
+    n = int(start.sum())
+    held[start] = to_discrete(torch.from_numpy(rng.uniform(-1, 1, n))).numpy()
+    hold[start] = rng.integers(1, 11, n)
+    use = hold > 0
+    hold[use] -= 1
+    a = a.clone()
+    a[torch.from_numpy(use)] = torch.from_numpy(held[use])
+    return a
+
+
+@torch.no_grad()
+def play_real(make_game, vae: VAE, rnn: MDNRNN, config: ControllerConfig, params: np.ndarray,
+              episodes: int, seed: int = 0, envs: int = 8, explore: float = 0.0,
+              record: bool = False, progress: bool = True) -> tuple[np.ndarray, list[dict]]:
+    """C in ``envs`` real games at once; returns each episode's return and, if ``record``, frames.
+
+    Each game steps on its own, but V's encoding, C and M's step run once for all games, which
+    is most of the cost of a step (``benchmarks/dream.py``). Episode i is seeded ``seed + i``.
+    With ``explore > 0`` each episode draws ``eps ~ U(0, explore)`` and ``explore_moves`` mixes
+    random held moves into C's. Recorded episodes are dicts like ``random_episode``'s:
+    ``obs (T, 3, 64, 64)`` uint8, ``action (T,)`` the move played, ``done (T,)`` the death step.
+
+    Introduced in: notebooks/01_world_models.ipynb
+    """
+    from tqdm.auto import tqdm
+
+    g, rng = torch.Generator().manual_seed(seed), np.random.default_rng(seed)
+    games = [make_game() for _ in range(min(envs, episodes))]
+    N = len(games)
+    frames = np.stack([game.reset(seed=seed + i)[0] for i, game in enumerate(games)])
+    episode_of = list(range(N))  # which episode each game is playing
+    next_episode, returns = N, np.zeros(episodes)
+    hold, held, eps = np.zeros(N, int), np.zeros(N, int), rng.uniform(0, explore, N)
+    tape = [{"obs": [], "action": [], "done": []} for _ in range(N)]
+    recorded = {}
+    state, theta = rnn.initial(N), torch.as_tensor(params, dtype=torch.float32)[None]
+    bar = tqdm(total=episodes, desc="real game", disable=not progress, leave=False)
+    while any(e is not None for e in episode_of):
+        z = sample_latent(*vae.encode(torch.from_numpy(frames)), g)  # (N, Z)
+        x = controller_inputs(config, z, state.h, state.c)
+        a = to_discrete(linear_actions(theta.expand(N, -1), x))  # (N,)
+        if explore > 0:
+            a = explore_moves(a, hold, held, eps, rng)
+        _, state = rnn(z[:, None], one_hot(a)[:, None], state)
+        for i, game in enumerate(games):
+            if episode_of[i] is None:
+                continue
+            if record:
+                tape[i]["obs"].append(frames[i].copy())
+                tape[i]["action"].append(int(a[i]))
+            frames[i], reward, terminated, truncated, _ = game.step(int(a[i]))
+            tape[i]["done"].append(terminated)
+            returns[episode_of[i]] += reward
+            if terminated or truncated:
+                bar.update()
+                if record:
+                    recorded[episode_of[i]] = {
+                        "obs": np.stack(tape[i]["obs"]),
+                        "action": np.array(tape[i]["action"], np.int8),
+                        "done": np.array(tape[i]["done"])}
+                tape[i] = {"obs": [], "action": [], "done": []}
+                episode_of[i] = next_episode if next_episode < episodes else None
+                if episode_of[i] is not None:
+                    frames[i] = game.reset(seed=seed + next_episode)[0]
+                    next_episode += 1
+                hold[i], eps[i] = 0, rng.uniform(0, explore)
+                state.h[i], state.c[i] = 0.0, 0.0  # a new episode starts from M's zero state
+    for game in games:
+        game.close()
+    bar.close()
+    return returns, [recorded[k] for k in sorted(recorded)]

@@ -133,7 +133,8 @@ def tiny() -> Preset:
         VAEConfig(z_size=8, depth=4, batch_size=16), MDNRNNConfig(hidden=16, batch_size=4,
                                                                   seq_len=16),
         ControllerConfig(popsize=4, dreams=2, generations=2, final_dreams=4),
-        episodes=3, vae_epochs=0.1, rnn_steps=4, eval_episodes=2, max_steps=60)
+        episodes=3, vae_epochs=0.1, rnn_steps=4, eval_episodes=2, max_steps=60, rounds=1,
+        round_episodes=2)
     transformer = TransformerRun(agent, run, heights=(3, 5), long_memory=4, warm_steps=60,
                                  strategy_steps=120, strategy_height=6,
                                  growing=GrowingBlackout(0.3, warmup_steps=10, steps_per_frame=10,
@@ -197,12 +198,15 @@ def small() -> Preset:
                DreamerRun(agent, road), "ALE/*": DreamerRun(agent, atari)}
     # World Models on 2 cores (notebook 01): 4% of the paper's rollouts, V at half width for 2
     # epochs (not 10), M at half the paper's units on each episode's first 500 steps, CMA-ES at
-    # half the paper's population for a few dozen generations (not ~1500).
+    # half the paper's population for a few dozen generations (not ~1500). Then one round of the
+    # paper's iterative procedure [WM Sec. 5], which the paper does not run on Take Cover: on the
+    # probe machine (2 cores, seed 0) it took the real score from 183 to 666 (M 600 more updates
+    # on random data alone: 542); a second round gave 582 (all over 100 episodes).
     worldmodels = WorldModelsRun(
         VAEConfig(z_size=32, depth=16, lr=1e-3),
         MDNRNNConfig(hidden=256, batch_size=16, seq_len=500),
         ControllerConfig(popsize=32, dreams=16, generations=20, temperature=1.15),
-        episodes=400, vae_epochs=2.0, rnn_steps=600)
+        episodes=400, vae_epochs=2.0, rnn_steps=600, rounds=1, round_episodes=400)
     # Notebook 04: a lighter transformer (inner 256) and an 8-step horizon (episodes are <= 9
     # steps) for its seven runs; the GRU reached 0.66 / 0.18 success at memory 1 / 7 after 6000
     # steps in the calibration run, still rising.

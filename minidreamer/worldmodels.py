@@ -32,9 +32,8 @@ import numpy as np
 import torch
 
 from minidreamer.agent import config_diff
-from minidreamer.controller import (ControllerConfig, controller_inputs, evolve, input_size,
-                                    linear_actions, to_discrete)
-from minidreamer.dream import dream_returns, one_hot
+from minidreamer.controller import ControllerConfig, evolve, input_size, to_discrete
+from minidreamer.dream import dream_returns, one_hot, play_real
 from minidreamer.envs import make_env
 from minidreamer.mdnrnn import MDNRNN, MDNRNNConfig, mdnrnn_loss
 from minidreamer.vae import VAE, VAEConfig, sample_latent, vae_loss
@@ -58,12 +57,20 @@ class WorldModelsRun:
     eval_episodes: int = 100  # real episodes per controller; [WM] 100
     max_steps: int = 2100  # real and dreamed episode cap; [WM code] 2100
     env_id: str = "VizdoomTakeCover-v1"
+    # The iterative procedure of [WM Sec. 5] (iterative.py), not run by the paper on Take Cover:
+    rounds: int = 0  # rounds of: C plays the real game, M learns from it, C is evolved again
+    round_episodes: int = 400  # real episodes C plays each round
+    explore: float = 0.5  # each such episode mixes in random held moves at a rate ~ U(0, explore)
 
     def __post_init__(self):
-        for name in ("episodes", "rnn_steps", "eval_episodes", "max_steps"):
+        for name in ("episodes", "rnn_steps", "eval_episodes", "max_steps", "round_episodes"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"WorldModelsRun.{name} must be a positive int, got {value!r}")
+        if not isinstance(self.rounds, int) or self.rounds < 0:
+            raise ValueError(f"WorldModelsRun.rounds must be an int >= 0, got {self.rounds!r}")
+        if not 0 <= self.explore <= 1:
+            raise ValueError(f"WorldModelsRun.explore must be in [0, 1], got {self.explore!r}")
         if not self.vae_epochs > 0:
             raise ValueError(f"WorldModelsRun.vae_epochs must be > 0, got {self.vae_epochs!r}")
 
@@ -107,6 +114,15 @@ def random_episode(env: gymnasium.Env, rng: np.random.Generator, seed: int) -> d
             "done": np.array(dones)}
 
 
+def save_chunk(path: str, episodes: list[dict]):
+    """Episodes (dicts of ``obs``, ``action``, ``done``) as one rollout file, written atomically.
+
+    Introduced in: notebooks/01_world_models.ipynb
+    """
+    _save(path, **{key: np.concatenate([e[key] for e in episodes]) for key in episodes[0]},
+          lengths=np.array([len(e["action"]) for e in episodes]))
+
+
 def collect(run: WorldModelsRun, out: str, seed: int = 0, progress: bool = True):
     """Stage 1: ``run.episodes`` random episodes in chunk files; existing chunks are kept.
 
@@ -126,14 +142,14 @@ def collect(run: WorldModelsRun, out: str, seed: int = 0, progress: bool = True)
             for i in range(n):
                 eps.append(random_episode(env, rng, seed * 1_000_003 + k * CHUNK + i))
                 bar.update()
-            _save(os.path.join(out, "rollouts", f"chunk_{k:04d}.npz"),
-                  **{f"{key}": np.concatenate([e[key] for e in eps]) for key in eps[0]},
-                  lengths=np.array([len(e["action"]) for e in eps]))
+            save_chunk(os.path.join(out, "rollouts", f"chunk_{k:04d}.npz"), eps)
     env.close()
 
 
-def load_rollouts(out: str) -> dict:
+def load_rollouts(out: str, keys: tuple[str, ...] = ("obs", "action", "done")) -> dict:
     """All recorded chunks, concatenated; ``starts`` indexes each episode's first step.
+
+    ``keys`` picks what to load (``lengths`` always comes): M's training needs no frames.
 
     Introduced in: notebooks/01_world_models.ipynb
     """
@@ -141,7 +157,10 @@ def load_rollouts(out: str) -> dict:
     if not files:
         raise FileNotFoundError(f"no rollouts in {os.path.join(out, 'rollouts')!r}: run the "
                                 "collect stage first (python -m minidreamer worldmodels ...)")
-    parts = [dict(np.load(f)) for f in files]
+    parts = []
+    for f in files:
+        with np.load(f) as chunk:
+            parts.append({k: chunk[k] for k in (*keys, "lengths")})
     data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     data["starts"] = np.concatenate([[0], np.cumsum(data["lengths"])[:-1]])
     return data
@@ -283,47 +302,17 @@ def train_mdnrnn(run: WorldModelsRun, out: str, data: dict, latents: dict, seed:
     return model.eval(), history
 
 
-@torch.no_grad()
 def score_real(run: WorldModelsRun, vae: VAE, rnn: MDNRNN, config: ControllerConfig,
                params: np.ndarray, episodes: int, seed: int = 0, envs: int = 8,
                progress: bool = True) -> np.ndarray:
-    """Real-game returns of controller ``params``: ``LatentGameEnv``'s loop, ``envs`` at a time.
+    """Real-game returns of controller ``params``, ``envs`` games at a time (``play_real``).
 
-    Each game steps on its own, but V's encoding, C and M's step run once for all games, which
-    is most of the cost of a step (``benchmarks/dream.py``). Episode i is seeded ``seed + i``.
+    Episode i is seeded ``seed + i``.
 
     Introduced in: notebooks/01_world_models.ipynb
     """
-    from tqdm.auto import tqdm
-
-    g = torch.Generator().manual_seed(seed)
-    games = [make_game(run) for _ in range(min(envs, episodes))]
-    frames = np.stack([game.reset(seed=seed + i)[0] for i, game in enumerate(games)])
-    episode_of = list(range(len(games)))  # which episode each game is playing
-    next_episode, returns = len(games), np.zeros(episodes)
-    state, theta = rnn.initial(len(games)), torch.as_tensor(params, dtype=torch.float32)[None]
-    bar = tqdm(total=episodes, desc="real game", disable=not progress, leave=False)
-    while any(e is not None for e in episode_of):
-        z = sample_latent(*vae.encode(torch.from_numpy(frames)), g)  # (N, Z)
-        x = controller_inputs(config, z, state.h, state.c)
-        a = to_discrete(linear_actions(theta.expand(len(games), -1), x))  # (N,)
-        _, state = rnn(z[:, None], one_hot(a)[:, None], state)
-        for i, game in enumerate(games):
-            if episode_of[i] is None:
-                continue
-            frames[i], reward, terminated, truncated, _ = game.step(int(a[i]))
-            returns[episode_of[i]] += reward
-            if terminated or truncated:
-                bar.update()
-                episode_of[i] = next_episode if next_episode < episodes else None
-                if episode_of[i] is not None:
-                    frames[i] = game.reset(seed=seed + next_episode)[0]
-                    next_episode += 1
-                state.h[i], state.c[i] = 0.0, 0.0  # a new episode starts from M's zero state
-    for game in games:
-        game.close()
-    bar.close()
-    return returns
+    return play_real(lambda: make_game(run), vae, rnn, config, params, episodes, seed, envs,
+                     progress=progress)[0]
 
 
 def start_states(data: dict, latents: dict) -> tuple[torch.Tensor, torch.Tensor]:

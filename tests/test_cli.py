@@ -41,10 +41,13 @@ def test_worldmodels_command_writes_the_temperature_table(tmp_path, capsys):
     assert main(argv) == 0
     lines = open(os.path.join(out, "temperatures.csv")).read().splitlines()
     assert lines[0].startswith("# python -m minidreamer worldmodels --preset tiny")
-    assert lines[1].startswith("temperature,inputs,dream_mean")
-    assert [row.split(",")[:2] for row in lines[2:]] == [["0.5", "zch"], ["1.2", "zch"]]
+    assert lines[1].startswith("temperature,inputs,round,dream_mean")
+    # the preset's one round of the iterative procedure follows the first temperature's C
+    assert [row.split(",")[:3] for row in lines[2:]] == [["0.5", "zch", "0"], ["1.2", "zch", "0"],
+                                                         ["0.5", "zch", "1"]]
     assert {"vae.pt", "mdnrnn.pt", "latents.npz", "controller_tau0.5_zch_g2.npz"} <= set(
         os.listdir(out))
+    assert "controller_tau0.5_zch_g2.npz" in os.listdir(os.path.join(out, "round1"))
 
 
 def test_worldmodels_bad_flags_are_named(tmp_path):

@@ -1,0 +1,91 @@
+"""The iterative procedure of World Models: exploration, recorded real play, a round under tiny."""
+
+import dataclasses
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from minidreamer import iterative, presets
+from minidreamer import worldmodels as W
+from minidreamer.dream import explore_moves, play_real
+from minidreamer.mdnrnn import MDNRNN
+from minidreamer.vae import VAE
+
+
+def test_explore_moves_hold_random_moves_and_leave_the_rest_to_c():
+    rng = np.random.default_rng(0)
+    N = 2000
+    hold, held = np.zeros(N, int), np.zeros(N, int)
+    eps = np.where(np.arange(N) < N // 2, 0.0, 1.0)  # half never explore, half always start one
+    c_moves = torch.zeros(N, dtype=torch.long)  # C always stays
+    first = explore_moves(c_moves, hold, held, eps, rng)
+    assert torch.all(first[:N // 2] == 0) and torch.all(c_moves == 0)  # eps 0: C's moves, untouched
+    assert np.all(hold[N // 2:] >= 0) and np.all(hold[N // 2:] <= 9)  # 1-10 tics, one spent
+    # random moves in [-1, 1] through the thresholds: a third each of stay, right, left
+    shares = np.bincount(first[N // 2:].numpy(), minlength=3) / (N // 2)
+    np.testing.assert_allclose(shares, [1 / 3] * 3, atol=0.05)
+    # while a hold lasts the same move repeats, and no new one starts
+    lasting = hold > 0
+    again = explore_moves(c_moves, hold, held, eps, rng)
+    assert torch.equal(again[torch.from_numpy(lasting)], first[torch.from_numpy(lasting)])
+
+
+def test_play_real_records_what_it_played():
+    run = dataclasses.replace(presets.load_preset("tiny").worldmodels, max_steps=80)
+    torch.manual_seed(0)
+    vae, rnn = VAE(run.vae).eval(), MDNRNN(run.rnn, run.vae.z_size, 3).eval()
+    params = np.zeros(run.vae.z_size + 2 * run.rnn.hidden + 1)
+    params[-1] = 2.0  # always strafe right
+    plain = W.score_real(run, vae, rnn, run.controller, params, 3, seed=9, envs=2,
+                         progress=False)
+    returns, episodes = play_real(lambda: W.make_game(run), vae, rnn, run.controller, params, 3,
+                                  seed=9, envs=2, record=True, progress=False)
+    np.testing.assert_array_equal(returns, plain)  # recording changes nothing
+    assert [len(e["action"]) for e in episodes] == returns.astype(int).tolist()  # +1 a tic
+    for e, r in zip(episodes, returns):
+        assert e["obs"].shape == (len(e["action"]), 3, 64, 64) and e["obs"].dtype == np.uint8
+        assert np.all(e["action"] == 1)  # RIGHT, as C chose: no exploration asked
+        assert e["done"][:-1].sum() == 0 and e["done"][-1] == (r < run.max_steps)
+    _, explored = play_real(lambda: W.make_game(run), vae, rnn, run.controller, params, 3,
+                            seed=9, envs=2, explore=1.0, record=True, progress=False)
+    moves = np.concatenate([e["action"] for e in explored])
+    assert (moves != 1).any()  # random held moves took over now and then
+
+
+def test_a_round_runs_end_to_end_under_tiny_and_resumes(tmp_path):
+    run = presets.load_preset("tiny").worldmodels
+    out = str(tmp_path)
+    with pytest.raises(FileNotFoundError, match="evolve C in the one-shot dream first"):
+        iterative.iterate(run, out, VAE(run.vae), run.controller, progress=False)
+    W.collect(run, out, progress=False)
+    data = W.load_rollouts(out)
+    vae, _ = W.train_vae(run, out, data, progress=False)
+    latents = W.encode(vae, data, out)
+    rnn, _ = W.train_mdnrnn(run, out, data, latents, progress=False)
+    W.evolve_and_score(run, out, vae, rnn, W.start_states(data, latents), run.controller,
+                       progress=False)
+    results = iterative.iterate(run, out, vae, run.controller, progress=False)
+    assert len(results) == run.rounds == 1
+    r = results[0]
+    assert r["real"].shape == (run.eval_episodes,) and r["dream"].shape == (run.eval_episodes,)
+    assert len(r["played"]) == run.round_episodes and np.all(r["played"] >= 1)
+    folder = iterative.round_folder(out, 1)
+    both, lat = iterative.all_episodes(out, 1)
+    assert len(both["lengths"]) == run.episodes + run.round_episodes
+    assert len(lat["mu"]) == len(both["action"]) == int(both["lengths"].sum())
+    saved = torch.load(os.path.join(folder, "mdnrnn.pt"), weights_only=True)
+    assert int(saved["steps"]) == 2 * run.rnn_steps  # continued from the one-shot M's updates
+    again = iterative.iterate(run, out, vae, run.controller, progress=False)  # all cached
+    np.testing.assert_array_equal(again[0]["params"], r["params"])
+    assert int(torch.load(os.path.join(folder, "mdnrnn.pt"), weights_only=True)["steps"]) \
+        == 2 * run.rnn_steps
+
+
+def test_round_settings_are_checked():
+    run = presets.load_preset("tiny").worldmodels
+    with pytest.raises(ValueError, match="rounds must be an int >= 0, got -1"):
+        dataclasses.replace(run, rounds=-1)
+    with pytest.raises(ValueError, match=r"explore must be in \[0, 1\], got 1.5"):
+        dataclasses.replace(run, explore=1.5)
