@@ -238,6 +238,8 @@ def worldmodels(args) -> dict:
     run = preset.worldmodels
     if args.eval_episodes is not None:
         run = dataclasses.replace(run, eval_episodes=args.eval_episodes)
+    if args.rounds is not None:  # checked here, before any stage runs
+        run = dataclasses.replace(run, rounds=args.rounds)
     start = time.time()
     W.collect(run, args.out, args.seed)
     data = W.load_rollouts(args.out)
@@ -245,8 +247,6 @@ def worldmodels(args) -> dict:
     latents = W.encode(vae, data, args.out)
     rnn, _ = W.train_mdnrnn(run, args.out, data, latents, args.seed)
     starts = W.start_states(data, latents)
-    if args.rounds is not None:
-        run = dataclasses.replace(run, rounds=args.rounds)
     rows, configs = [], []
 
     def row(config, r, k):

@@ -263,7 +263,8 @@ def play_real(make_game, vae: VAE, rnn: MDNRNN, config: ControllerConfig, params
                 tape[i]["obs"].append(frames[i].copy())
                 tape[i]["action"].append(int(a[i]))
             frames[i], reward, terminated, truncated, _ = game.step(int(a[i]))
-            tape[i]["done"].append(terminated)
+            if record:
+                tape[i]["done"].append(terminated)
             returns[episode_of[i]] += reward
             if terminated or truncated:
                 bar.update()

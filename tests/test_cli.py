@@ -56,6 +56,9 @@ def test_worldmodels_bad_flags_are_named(tmp_path):
         main(["worldmodels", "--preset", "tiny", "--out", out, "--eval-episodes", "0"])
     with pytest.raises(ValueError, match="temperature must be >= 0"):
         main(["worldmodels", "--preset", "tiny", "--out", out, "--temperatures", "-1"])
+    with pytest.raises(ValueError, match="rounds must be an int >= 0, got -2"):
+        main(["worldmodels", "--preset", "tiny", "--out", out + "-r", "--rounds", "-2"])
+    assert not os.path.exists(out + "-r")  # refused before any stage ran
 
 
 def test_blackouts_command_trains_each_strategy_and_writes_its_table(tmp_path, capsys):
