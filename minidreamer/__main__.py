@@ -269,9 +269,10 @@ def worldmodels(args) -> dict:
         row(configs[0], r, k)
     table = args.table or os.path.join(args.out, "temperatures.csv")
     command = (f"python -m minidreamer worldmodels --preset {preset.name} --out {args.out} "
-               f"--table {table} --temperatures {' '.join(str(r['temperature']) for r in rows)}"
-               f" --rounds {run.rounds}{' --z-only' if args.z_only else ''}"
-               f"{f' --generations {args.generations}' if args.generations else ''}")
+               f"--table {table} --temperatures {' '.join(str(c.temperature) for c in configs)}"
+               f" --rounds {run.rounds} --seed {args.seed}{' --z-only' if args.z_only else ''}"
+               f"{f' --generations {args.generations}' if args.generations else ''}"
+               f"{f' --eval-episodes {args.eval_episodes}' if args.eval_episodes else ''}")
     return _write_table(table, rows, command, start)
 
 

@@ -41,6 +41,8 @@ def test_worldmodels_command_writes_the_temperature_table(tmp_path, capsys):
     assert main(argv) == 0
     lines = open(os.path.join(out, "temperatures.csv")).read().splitlines()
     assert lines[0].startswith("# python -m minidreamer worldmodels --preset tiny")
+    # the first line is a command that reproduces the table: each temperature once, the seed
+    assert "--temperatures 0.5 1.2 --rounds 1 --seed 0 " in lines[0]
     assert lines[1].startswith("temperature,inputs,round,dream_mean")
     # the preset's one round of the iterative procedure follows the first temperature's C
     assert [row.split(",")[:3] for row in lines[2:]] == [["0.5", "zch", "0"], ["1.2", "zch", "0"],
