@@ -103,7 +103,7 @@ def iterate(run: W.WorldModelsRun, out: str, vae: VAE, config: ControllerConfig,
 
     Needs ``out``'s M and its controller for ``config`` (``evolve_and_score``). Each result is
     ``evolve_and_score``'s for that round's C, plus ``played``: the lengths of the episodes the
-    previous C played to make the round's data.
+    previous C played to make the round's data, and ``rnn``: the round's M.
 
     Introduced in: notebooks/01_world_models.ipynb
     """
@@ -131,6 +131,6 @@ def iterate(run: W.WorldModelsRun, out: str, vae: VAE, config: ControllerConfig,
         result = W.evolve_and_score(run, folder, vae, rnn, W.start_states(data, latents),
                                     config, seed, progress)
         played = W.load_rollouts(folder, keys=())["lengths"]
-        results.append({**result, "played": played})
+        results.append({**result, "played": played, "rnn": rnn})
         params, previous = result["params"], folder
     return results

@@ -77,6 +77,9 @@ def test_a_round_runs_end_to_end_under_tiny_and_resumes(tmp_path):
     assert len(lat["mu"]) == len(both["action"]) == int(both["lengths"].sum())
     saved = torch.load(os.path.join(folder, "mdnrnn.pt"), weights_only=True)
     assert int(saved["steps"]) == 2 * run.rnn_steps  # continued from the one-shot M's updates
+    returned = r["rnn"].state_dict()  # the round's M comes back with its results
+    assert all(torch.equal(returned[k], v) for k, v in saved["model"].items())
+    assert not torch.equal(returned["head.weight"], rnn.state_dict()["head.weight"])
     again = iterative.iterate(run, out, vae, run.controller, progress=False)  # all cached
     np.testing.assert_array_equal(again[0]["params"], r["params"])
     assert int(torch.load(os.path.join(folder, "mdnrnn.pt"), weights_only=True)["steps"]) \

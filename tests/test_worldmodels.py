@@ -99,6 +99,13 @@ def test_temperature_zero_picks_the_top_component_mean():
         sample_mdn(out, -1.0)
 
 
+def test_controller_settings_are_checked():
+    with pytest.raises(ValueError, match="final_dreams must be a positive int, got 0"):
+        ControllerConfig(final_dreams=0)
+    with pytest.raises(ValueError, match="popsize must be at least 2, got 1"):
+        ControllerConfig(popsize=1)
+
+
 def test_cma_es_finds_the_optimum_of_a_quadratic():
     target = np.array([0.5, -0.3, 0.2, 0.1])
     config = ControllerConfig(popsize=12, generations=60, sigma0=0.3, final_dreams=1)
