@@ -199,10 +199,10 @@ def small() -> Preset:
     # World Models on 2 cores (notebook 01): 4% of the paper's rollouts, V at half width for 2
     # epochs (not 10), M at half the paper's units on each episode's first 500 steps, CMA-ES at
     # half the paper's population for a few dozen generations (not ~1500). Then one round of the
-    # paper's iterative procedure [WM Sec. 5], which the paper does not run on Take Cover: on
-    # stop 15's 2-core machine it took the real score from 183 to 347, 409, 449 and 666 in four
-    # draws of its seeds (M 600 more updates on random data alone: 542; a second round: 582; all
-    # over 100 episodes).
+    # paper's iterative procedure [WM Sec. 5], which the paper does not run on Take Cover. On one
+    # 2-core machine (stops 15-16), real score over 100 episodes: the whole recipe at seeds 0, 1, 2
+    # went from 183, 181, 180 (each one-shot C hugs a wall) to 347, 304, 194; other draws of the
+    # round on seed 0's run 409, 449, 666; a second round did not add (seed 0: 210).
     worldmodels = WorldModelsRun(
         VAEConfig(z_size=32, depth=16, lr=1e-3),
         MDNRNNConfig(hidden=256, batch_size=16, seq_len=500),
