@@ -82,6 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     wm.add_argument("--rounds", type=int, default=None,
                     help="rounds of the iterative procedure (C plays, M relearns, C re-evolves) "
                          "after the first temperature's C (default: the preset's)")
+    wm.add_argument("--round-spread", type=float, default=None,
+                    help="noise scale of the controllers that play each round's later chunks "
+                         "(default: the preset's, 0: C alone)")
     wm.add_argument("--eval-episodes", type=int, default=None,
                     help="real episodes per controller (default: the preset's, 100)")
     wm.add_argument("--table", default=None, help="CSV to write the temperature table to "
@@ -240,6 +243,8 @@ def worldmodels(args) -> dict:
         run = dataclasses.replace(run, eval_episodes=args.eval_episodes)
     if args.rounds is not None:  # checked here, before any stage runs
         run = dataclasses.replace(run, rounds=args.rounds)
+    if args.round_spread is not None:
+        run = dataclasses.replace(run, round_spread=args.round_spread)
     start = time.time()
     W.collect(run, args.out, args.seed)
     data = W.load_rollouts(args.out)
@@ -271,6 +276,7 @@ def worldmodels(args) -> dict:
     command = (f"python -m minidreamer worldmodels --preset {preset.name} --out {args.out} "
                f"--table {table} --temperatures {' '.join(str(c.temperature) for c in configs)}"
                f" --rounds {run.rounds} --seed {args.seed}{' --z-only' if args.z_only else ''}"
+               f"{f' --round-spread {run.round_spread:g}' if run.round_spread else ''}"
                f"{f' --generations {args.generations}' if args.generations else ''}"
                f"{f' --eval-episodes {args.eval_episodes}' if args.eval_episodes else ''}")
     return _write_table(table, rows, command, start)

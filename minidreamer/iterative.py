@@ -21,6 +21,11 @@ Round k of ours starts from the one-shot run (or round k-1) in ``OUT``:
   tics) takes over for a while (``dream.explore_moves``). The paper leaves exploration open (it
   suggests M's loss as a curiosity reward); this rule is ours. Without it M would only learn
   what C already does, and C's mistakes would look the same as before.
+* With ``run.round_spread > 0`` (off in the presets) the round's play is spread over several
+  controllers: the first chunk of ``W.CHUNK`` episodes is C's, each later one is played by C's
+  parameters plus Gaussian noise of that scale, so M sees several habits near C's, not C's alone.
+  Ours too. Probes, `small` preset, spread 0.1, one round at seeds 0, 1, 2: 705, 184, 735 in
+  the game (C's play alone: 347, 304, 194); notebook 01's closing notes.
 * V is kept: good play's frames look like random play's.
 * M continues from its last checkpoint for ``run.rnn_steps`` more updates on old and new
   episodes together, and C is evolved afresh (from zero) in the new dream.
@@ -63,16 +68,19 @@ def collect_with_controller(run: W.WorldModelsRun, folder: str, vae: VAE, rnn,
     """C (with exploration) plays ``run.round_episodes`` real episodes into ``folder/rollouts``.
 
     Written ``W.CHUNK`` episodes a file, as ``collect`` does; chunks already there are kept.
-    Episode i of the round is seeded ``seed + i``.
+    Episode i of the round is seeded ``seed + i``. Chunk k > 0 is played by ``params`` plus
+    ``run.round_spread`` times the k-th row of a normal draw seeded ``seed`` (0: C itself).
 
     Introduced in: notebooks/01_world_models.ipynb
     """
     os.makedirs(os.path.join(folder, "rollouts"), exist_ok=True)
     chunks = (run.round_episodes + W.CHUNK - 1) // W.CHUNK
     have = len(glob.glob(os.path.join(folder, "rollouts", "chunk_*.npz")))
+    noise = np.random.default_rng(seed).standard_normal((chunks - 1, len(params)))
+    players = [params] + [params + run.round_spread * row for row in noise]  # (chunks, P)
     for k in range(have, chunks):
         n = min(W.CHUNK, run.round_episodes - k * W.CHUNK)
-        _, episodes = play_real(lambda: W.make_game(run), vae, rnn, config, params, n,
+        _, episodes = play_real(lambda: W.make_game(run), vae, rnn, config, players[k], n,
                                 seed + k * W.CHUNK, explore=run.explore, record=True,
                                 progress=progress)
         W.save_chunk(os.path.join(folder, "rollouts", f"chunk_{k:04d}.npz"), episodes)

@@ -61,6 +61,7 @@ class WorldModelsRun:
     rounds: int = 0  # rounds of: C plays the real game, M learns from it, C is evolved again
     round_episodes: int = 400  # real episodes C plays each round
     explore: float = 0.5  # each such episode mixes in random held moves at a rate ~ U(0, explore)
+    round_spread: float = 0.0  # > 0: chunks after the first are played by C + N(0, spread^2) noise
 
     def __post_init__(self):
         for name in ("episodes", "rnn_steps", "eval_episodes", "max_steps", "round_episodes"):
@@ -71,6 +72,8 @@ class WorldModelsRun:
             raise ValueError(f"WorldModelsRun.rounds must be an int >= 0, got {self.rounds!r}")
         if not 0 <= self.explore <= 1:
             raise ValueError(f"WorldModelsRun.explore must be in [0, 1], got {self.explore!r}")
+        if not self.round_spread >= 0:
+            raise ValueError(f"WorldModelsRun.round_spread must be >= 0, got {self.round_spread!r}")
         if not self.vae_epochs > 0:
             raise ValueError(f"WorldModelsRun.vae_epochs must be > 0, got {self.vae_epochs!r}")
 

@@ -60,6 +60,8 @@ def test_worldmodels_bad_flags_are_named(tmp_path):
         main(["worldmodels", "--preset", "tiny", "--out", out, "--temperatures", "-1"])
     with pytest.raises(ValueError, match="rounds must be an int >= 0, got -2"):
         main(["worldmodels", "--preset", "tiny", "--out", out + "-r", "--rounds", "-2"])
+    with pytest.raises(ValueError, match="round_spread must be >= 0, got -1"):
+        main(["worldmodels", "--preset", "tiny", "--out", out + "-s", "--round-spread", "-1"])
     assert not os.path.exists(out + "-r")  # refused before any stage ran
 
 

@@ -92,3 +92,30 @@ def test_round_settings_are_checked():
         dataclasses.replace(run, rounds=-1)
     with pytest.raises(ValueError, match=r"explore must be in \[0, 1\], got 1.5"):
         dataclasses.replace(run, explore=1.5)
+
+
+def test_round_spread_plays_chunks_with_noisy_copies_of_c(tmp_path, monkeypatch):
+    played = []
+
+    def fake_play_real(make_game, vae, rnn, config, params, episodes, seed, **kwargs):
+        played.append((params.copy(), episodes, seed))
+        one = {"obs": np.zeros((1, 3, 64, 64), np.uint8), "action": np.zeros(1, np.int8),
+               "done": np.ones(1, bool)}
+        return np.ones(episodes), [one] * episodes
+
+    monkeypatch.setattr(iterative, "play_real", fake_play_real)
+    tiny = presets.load_preset("tiny").worldmodels
+    params = np.arange(400, dtype=float) / 400
+    for spread, folder in ((0.0, "plain"), (0.1, "spread")):
+        run = dataclasses.replace(tiny, round_episodes=2 * W.CHUNK + 1, round_spread=spread)
+        iterative.collect_with_controller(run, str(tmp_path / folder), None, None,
+                                          run.controller, params, seed=5)
+    plain, spread = played[:3], played[3:]
+    assert [n for _, n, _ in spread] == [W.CHUNK, W.CHUNK, 1]  # three chunks, the last short
+    assert all(np.array_equal(p, params) for p, _, _ in plain)  # spread 0: C plays every chunk
+    assert np.array_equal(spread[0][0], params)  # the first chunk is C's own
+    noise = [p - params for p, _, _ in spread[1:]]
+    assert not np.allclose(noise[0], noise[1])  # each later chunk its own controller
+    assert all(0.08 < n.std() < 0.12 and abs(n.mean()) < 0.02 for n in noise)
+    with pytest.raises(ValueError, match="round_spread must be >= 0, got -0.1"):
+        dataclasses.replace(tiny, round_spread=-0.1)
