@@ -31,7 +31,9 @@ Round k of ours starts from the one-shot run (or round k-1) in ``OUT``:
   episodes together, and C is evolved afresh (from zero) in the new dream.
 
 Each round lives in ``OUT/round<k>/`` (rollouts, latents, ``mdnrnn.pt``, the controller) and,
-like every stage, is skipped or resumed when its files are already there.
+like every stage, is skipped or resumed when its files are already there. Its ``round.json``
+names the settings its play was made with; a call with other settings is refused rather than
+handed the old round (``check_round_settings``).
 
 References:
     [WM] Ha & Schmidhuber, "World Models", 2018, arXiv:1803.10122 (Sec. 5).
@@ -43,6 +45,7 @@ from __future__ import annotations
 
 import dataclasses
 import glob
+import json
 import os
 import shutil
 
@@ -62,6 +65,31 @@ def round_folder(out: str, k: int) -> str:
     return os.path.join(out, f"round{k}")
 
 
+def check_round_settings(folder: str, settings: dict):
+    """Refuse a round folder made with other settings than ``settings``; record them if new.
+
+    A folder from before this check (rollouts, no ``round.json``) is taken as made with
+    ``settings``.
+
+    Introduced in: notebooks/01_world_models.ipynb
+    """
+    path = os.path.join(folder, "round.json")
+    if os.path.exists(path):
+        with open(path) as f:
+            saved = json.load(f)
+        diffs = [f"{k}: {saved.get(k)!r} there, {v!r} asked" for k, v in settings.items()
+                 if saved.get(k) != v]
+        if diffs:
+            raise ValueError(f"{folder} holds a round played with other settings "
+                             f"({'; '.join(diffs)}); use another --out folder or delete "
+                             f"{folder} to play the round again")
+        return
+    os.makedirs(folder, exist_ok=True)
+    with open(f"{path}.tmp", "w") as f:
+        json.dump(settings, f, indent=1)
+    os.replace(f"{path}.tmp", path)
+
+
 def collect_with_controller(run: W.WorldModelsRun, folder: str, vae: VAE, rnn,
                             config: ControllerConfig, params: np.ndarray, seed: int,
                             progress: bool = True):
@@ -73,6 +101,9 @@ def collect_with_controller(run: W.WorldModelsRun, folder: str, vae: VAE, rnn,
 
     Introduced in: notebooks/01_world_models.ipynb
     """
+    check_round_settings(folder, {"player": W.controller_tag(config), "seed": seed,
+                                  "round_episodes": run.round_episodes, "explore": run.explore,
+                                  "round_spread": run.round_spread})
     os.makedirs(os.path.join(folder, "rollouts"), exist_ok=True)
     chunks = (run.round_episodes + W.CHUNK - 1) // W.CHUNK
     have = len(glob.glob(os.path.join(folder, "rollouts", "chunk_*.npz")))

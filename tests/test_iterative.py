@@ -119,3 +119,13 @@ def test_round_spread_plays_chunks_with_noisy_copies_of_c(tmp_path, monkeypatch)
     assert all(0.08 < n.std() < 0.12 and abs(n.mean()) < 0.02 for n in noise)
     with pytest.raises(ValueError, match="round_spread must be >= 0, got -0.1"):
         dataclasses.replace(tiny, round_spread=-0.1)
+    # A round folder remembers what played it: the same settings reuse it, others are refused.
+    folder = str(tmp_path / "spread")
+    iterative.collect_with_controller(run, folder, None, None, run.controller, params, seed=5)
+    assert len(played) == 6  # every chunk was there already
+    with pytest.raises(ValueError, match="round_spread: 0.1 there, 0.2 asked.*another --out"):
+        iterative.collect_with_controller(dataclasses.replace(run, round_spread=0.2), folder,
+                                          None, None, run.controller, params, seed=5)
+    with pytest.raises(ValueError, match="seed: 5 there, 6 asked"):
+        iterative.collect_with_controller(run, folder, None, None, run.controller, params, seed=6)
+    assert len(played) == 6
