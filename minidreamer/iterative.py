@@ -68,8 +68,8 @@ def round_folder(out: str, k: int) -> str:
 def check_round_settings(folder: str, settings: dict):
     """Refuse a round folder made with other settings than ``settings``; record them if new.
 
-    A folder from before this check (rollouts, no ``round.json``) is taken as made with
-    ``settings``.
+    A folder from before this check (rollouts, no ``round.json``) is refused too: what played
+    it is unknown.
 
     Introduced in: notebooks/01_world_models.ipynb
     """
@@ -84,6 +84,9 @@ def check_round_settings(folder: str, settings: dict):
                              f"({'; '.join(diffs)}); use another --out folder or delete "
                              f"{folder} to play the round again")
         return
+    if glob.glob(os.path.join(folder, "rollouts", "chunk_*.npz")):
+        raise ValueError(f"{folder} holds a round from before rounds recorded their settings "
+                         f"(no round.json); delete {folder} to play the round again")
     os.makedirs(folder, exist_ok=True)
     with open(f"{path}.tmp", "w") as f:
         json.dump(settings, f, indent=1)

@@ -128,4 +128,7 @@ def test_round_spread_plays_chunks_with_noisy_copies_of_c(tmp_path, monkeypatch)
                                           None, None, run.controller, params, seed=5)
     with pytest.raises(ValueError, match="seed: 5 there, 6 asked"):
         iterative.collect_with_controller(run, folder, None, None, run.controller, params, seed=6)
+    os.remove(os.path.join(folder, "round.json"))  # a round from before the settings were kept
+    with pytest.raises(ValueError, match="no round.json.*delete"):
+        iterative.collect_with_controller(run, folder, None, None, run.controller, params, seed=5)
     assert len(played) == 6
