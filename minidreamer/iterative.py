@@ -26,8 +26,8 @@ Round k of ours starts from the one-shot run (or round k-1) in ``OUT``:
   parameters plus Gaussian noise of that scale, so M sees several habits near C's, not C's alone.
   Ours too. Measured at the `small` preset, one round, seeds 0-4, real score over 100
   episodes: spread 0.1 gave 705, 184, 735, 181, 181 (mean 397), spread 0.2 184, 517, 199, 181,
-  231 (mean 262); C's play alone gave 347, 304, 194 at seeds 0-2 (notebook 01's closing notes,
-  ``data/worldmodels_spread_small.csv``). A lottery like the plain round, so off by default.
+  231 (mean 262); C's play alone 347, 304, 194, 254, 182 (mean 256); notebook 01's closing
+  notes, ``data/worldmodels_spread_small.csv``. A lottery like the plain round: off by default.
 * V is kept: good play's frames look like random play's.
 * M continues from its last checkpoint for ``run.rnn_steps`` more updates on old and new
   episodes together, and C is evolved afresh (from zero) in the new dream.
