@@ -54,6 +54,7 @@ import shutil
 import numpy as np
 
 from minidreamer import worldmodels as W
+from minidreamer.agent import config_diff
 from minidreamer.controller import ControllerConfig
 from minidreamer.dream import play_real
 from minidreamer.vae import VAE
@@ -79,11 +80,10 @@ def check_round_settings(folder: str, settings: dict):
     if os.path.exists(path):
         with open(path) as f:
             saved = json.load(f)
-        diffs = [f"{k}: {saved.get(k)!r} there, {v!r} asked" for k, v in settings.items()
-                 if saved.get(k) != v]
+        diffs = config_diff(saved, settings)
         if diffs:
-            raise ValueError(f"{folder} holds a round played with other settings "
-                             f"({'; '.join(diffs)}); use another --out folder or delete "
+            raise ValueError(f"{folder} holds a round played with other settings (there -> "
+                             f"asked: {'; '.join(diffs)}); use another --out folder or delete "
                              f"{folder} to play the round again")
         return
     if glob.glob(os.path.join(folder, "rollouts", "chunk_*.npz")):

@@ -123,10 +123,10 @@ def test_round_spread_plays_chunks_with_noisy_copies_of_c(tmp_path, monkeypatch)
     folder = str(tmp_path / "spread")
     iterative.collect_with_controller(run, folder, None, None, run.controller, params, seed=5)
     assert len(played) == 6  # every chunk was there already
-    with pytest.raises(ValueError, match="round_spread: 0.1 there, 0.2 asked.*another --out"):
+    with pytest.raises(ValueError, match="round_spread: 0.1 -> 0.2.*another --out"):
         iterative.collect_with_controller(dataclasses.replace(run, round_spread=0.2), folder,
                                           None, None, run.controller, params, seed=5)
-    with pytest.raises(ValueError, match="seed: 5 there, 6 asked"):
+    with pytest.raises(ValueError, match="seed: 5 -> 6"):
         iterative.collect_with_controller(run, folder, None, None, run.controller, params, seed=6)
     os.remove(os.path.join(folder, "round.json"))  # a round from before the settings were kept
     with pytest.raises(ValueError, match="no round.json.*delete"):
