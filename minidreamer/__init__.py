@@ -16,9 +16,10 @@ Shape glossary (batch-major everywhere, ``(B, T, ...)``):
 Introduced in: notebooks/00_start_here.ipynb
 """
 
-from minidreamer import envs, presets, replay  # noqa: F401  (envs registers the minidreamer/* ids)
-from minidreamer.presets import device, load_preset
+from minidreamer import envs, machine, presets, replay  # noqa: F401  (envs registers the ids)
+from minidreamer.machine import device, precision
+from minidreamer.presets import load_preset
 from minidreamer.show import show
 
-__all__ = ["show", "load_preset", "device", "envs", "presets", "replay"]
+__all__ = ["show", "load_preset", "device", "precision", "envs", "machine", "presets", "replay"]
 __version__ = "0.1.0"

@@ -30,6 +30,7 @@ import dataclasses
 import torch
 from torch import nn
 
+from minidreamer import machine
 from minidreamer.distributions import OneHotCategorical, symlog, twohot_bins, twohot_loss
 from minidreamer.distributions import twohot_mean
 from minidreamer.nn import MLP, one_hot_features
@@ -109,7 +110,9 @@ class ReturnNorm(nn.Module):
     def update(self, returns: torch.Tensor) -> torch.Tensor:
         """Fold a batch of returns into the EMA; the current max(1, S)."""
         flat = returns.detach().flatten().float()
-        span = torch.quantile(flat, self.high) - torch.quantile(flat, self.low)
+        # both percentiles from one sort (two quantile calls sort twice)
+        low, high = torch.quantile(flat, flat.new_tensor([self.low, self.high]))
+        span = high - low
         self.range.mul_(self.decay).add_((1 - self.decay) * span)
         return self.scale()
 
@@ -161,7 +164,7 @@ class Actor(nn.Module):
         """The action distribution from the network's outputs ``(..., A)`` or ``(..., 2A)``."""
         if self.discrete:
             return OneHotCategorical(out, unimix=self.config.unimix)
-        mean, std = out.chunk(2, -1)
+        mean, std = out.float().chunk(2, -1)  # NOTE(precision): the Normal in float32
         c = self.config
         std = (c.max_std - c.min_std) * torch.sigmoid(std + 2.0) + c.min_std
         return BoundedNormal(torch.tanh(mean), std)
@@ -241,11 +244,28 @@ class ActorCritic(nn.Module):
                 return world_model.dynamics.imagine(start, self.policy, H)
         return world_model.dynamics.imagine(start, self.policy, H)
 
-    def update(self, world_model, start, start_cont: torch.Tensor) -> dict[str, torch.Tensor]:
+    def update(self, world_model, start, start_cont: torch.Tensor,
+               dtype: torch.dtype = torch.float32) -> dict[str, torch.Tensor]:
         """One actor and one critic step from imagined trajectories; their metrics.
+
+        ``dtype``: what the dream and the losses compute in (``machine.precision``); bf16 runs
+        them under autocast, the gradient steps stay in float32.
 
         Shapes: ``start`` states ``(N, ...)`` (flattened replay posteriors), ``start_cont``
         ``(N,)``: 0 where the start state is terminal.
+        """
+        with machine.autocast(dtype, start_cont.device):
+            actor_loss, critic_loss, metrics = self.losses(world_model, start, start_cont, dtype)
+        self._step(self.actor_opt, actor_loss, self.actor.parameters())
+        self._step(self.critic_opt, critic_loss, self.critic.net.parameters())
+        self.critic.update_slow()
+        return metrics
+
+    def losses(self, world_model, start, start_cont: torch.Tensor,
+               dtype: torch.dtype = torch.float32):
+        """The actor's and the critic's losses on dreams from ``start``, and the metrics.
+
+        Shapes: as ``update``; returns two scalars and a dict of scalars.
         """
         c = self.config
         states, actions = self.imagine(world_model, start)  # (N, H+1, ...), (N, H+1, A)
@@ -261,7 +281,7 @@ class ActorCritic(nn.Module):
                 raise ValueError("ActorCritic.update reads the latent z as one-hot samples "
                                  "(nn.FeatureLinear), but the start states' stoch is not one-hot; "
                                  "pass posterior samples (world_model_loss's post)")
-            feat = one_hot_features(states.deter, states.stoch)  # h (N, H+1, D), z's classes
+            feat = one_hot_features(states.deter, states.stoch, dtype)  # h (N, H+1, D), z's k
             with torch.no_grad():
                 reward = world_model.reward(feat)[:, 1:]  # (N, H): reward of reaching s_{t+1}
                 cont = world_model.cont(feat)[:, 1:]  # (N, H)
@@ -294,12 +314,10 @@ class ActorCritic(nn.Module):
         with torch.no_grad():
             slow_value = self.critic.value(feat, slow=True)[:, :-1]  # feat: either form
         critic_loss = (weight * self.critic.loss(critic_logits[:, :-1], ret, slow_value)).mean()
-        self._step(self.actor_opt, actor_loss, self.actor.parameters())
-        self._step(self.critic_opt, critic_loss, self.critic.net.parameters())
-        self.critic.update_slow()
-        return {"actor_loss": actor_loss.detach(), "critic_loss": critic_loss.detach(),
-                "entropy": entropy.mean().detach(), "return": ret.mean().detach(),
-                "return_scale": scale.detach(), "imagined_reward": reward.mean().detach()}
+        return actor_loss, critic_loss, {
+            "actor_loss": actor_loss.detach(), "critic_loss": critic_loss.detach(),
+            "entropy": entropy.mean().detach(), "return": ret.mean().detach(),
+            "return_scale": scale.detach(), "imagined_reward": reward.mean().detach()}
 
     def _step(self, opt, loss, params):
         opt.zero_grad(set_to_none=True)

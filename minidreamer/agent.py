@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from minidreamer import machine
 from minidreamer.actor_critic import ActorCritic, ActorCriticConfig
 from minidreamer.rssm import RSSMConfig
 from minidreamer.train import action_size, batch_to_torch
@@ -60,10 +61,15 @@ class Dreamer(torch.nn.Module):
     """
 
     def __init__(self, config: AgentConfig, observation_space: spaces.Space,
-                 action_space: spaces.Space):
+                 action_space: spaces.Space, precision: str | None = None):
         super().__init__()
         check_spaces(observation_space, action_space)
         self.config, self.action_space = config, action_space
+        # "float32" | "bfloat16" | "auto"; None: $MINIDREAMER_PRECISION, else auto (machine.py).
+        # Not part of the config: a checkpoint trained under one precision loads under the other.
+        self.precision = precision
+        if precision is not None:
+            machine.check_precision(precision)  # a bad name fails here, not at the first update
         self.discrete = isinstance(action_space, spaces.Discrete)
         A = action_size(action_space)
         self.world_model = WorldModel(config.world_model, observation_space.shape, A, config.rssm,
@@ -77,6 +83,11 @@ class Dreamer(torch.nn.Module):
     @property
     def device(self) -> torch.device:
         return next(self.parameters()).device
+
+    @property
+    def dtype(self) -> torch.dtype:
+        """What ``train_step`` computes in on this device: ``machine.precision(self.precision)``."""
+        return machine.precision(self.precision, self.device)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, is_first: np.ndarray, greedy: bool = False,
@@ -113,9 +124,10 @@ class Dreamer(torch.nn.Module):
 
         Raises FloatingPointError naming the term if a loss is not finite.
         """
-        wm = self.world_model
+        wm, dtype = self.world_model, self.dtype
         data = batch_to_torch(batch, self.device)
-        loss, terms, post = world_model_loss(wm, **data)
+        with machine.autocast(dtype, self.device):  # the forward pass; backward follows its dtypes
+            loss, terms, post = world_model_loss(wm, **data)
         bad = [k for k, v in terms.items() if not torch.isfinite(v)]
         if bad:
             raise FloatingPointError(f"world-model loss is not finite: {bad}")
@@ -125,7 +137,7 @@ class Dreamer(torch.nn.Module):
         self.wm_opt.step()
         start = post.map(lambda x: x.detach().flatten(0, 1))  # (B, T, ...) -> (B*T, ...)
         start_cont = 1.0 - data["is_terminal"].flatten().float()
-        ac = self.actor_critic.update(wm, start, start_cont)
+        ac = self.actor_critic.update(wm, start, start_cont, dtype)
         metrics = {**terms, **ac}
         bad = [k for k, v in ac.items() if not torch.isfinite(v)]
         if bad:

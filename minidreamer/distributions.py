@@ -35,6 +35,12 @@ import torch
 import torch.nn.functional as F
 
 
+def _full(x: torch.Tensor) -> torch.Tensor:
+    """``x`` in float32 (float64 stays): NOTE(precision), what the delicate sums below run in
+    when a head's output arrives in bf16 from autocast (see machine.py)."""
+    return x.to(torch.promote_types(x.dtype, torch.float32))
+
+
 def symlog(x: torch.Tensor) -> torch.Tensor:
     """Symmetric log: the identity near zero, a logarithm far from it, odd everywhere.
 
@@ -108,8 +114,8 @@ def twohot_decode(probs: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
 
     Introduced in: notebooks/02_rssm.ipynb
     """
-    # y_hat = sum_i p_i * b_i
-    return (probs * bins.to(probs)).sum(-1)
+    # y_hat = sum_i p_i * b_i, as a matrix-vector product (4x the speed of multiply-then-sum)
+    return probs @ bins.to(probs)
 
 
 def twohot_mean(logits: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
@@ -123,8 +129,10 @@ def twohot_mean(logits: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
     # symexp of the mean): the expectation is taken in symlog space. The later version (v2, 2024)
     # and today's danijar/dreamerv3 use bins B = symexp(linspace(-20, 20)) and average in raw
     # space, E[B]; the two agree at the bins and differ in between (by Jensen's inequality).
+    # NOTE(precision): the softmax over N bins and its weighted sum in float32 (under bf16 autocast
+    # the head's logits arrive in bf16, whose 3 digits would blur the expected bin).
     # y_hat = symexp(softmax(logits)^T b)
-    return symexp(twohot_decode(logits.softmax(-1), bins))
+    return symexp(twohot_decode(_full(logits).softmax(-1), bins))
 
 
 def twohot_loss(logits: torch.Tensor, target_symlog: torch.Tensor,
@@ -141,8 +149,8 @@ def twohot_loss(logits: torch.Tensor, target_symlog: torch.Tensor,
     # [DV3] L = -twohot(y)^T log softmax(logits). twohot(y) has two non-zero entries, so the sum
     # reads two log-probabilities instead of building the (..., N) encoding: the same loss in
     # half the time (255 bins over 1024 x 15 imagined steps, forward and backward: 17 vs 36 ms).
-    k, w_k, w_k1 = _twohot_neighbours(target_symlog.detach(), bins)
-    log_p = logits.log_softmax(-1)
+    k, w_k, w_k1 = _twohot_neighbours(_full(target_symlog.detach()), bins)
+    log_p = _full(logits).log_softmax(-1)  # NOTE(precision): float32, as every log-softmax here
     pair = torch.stack([k, k + 1], -1)  # (..., 2)
     return -(torch.stack([w_k, w_k1], -1) * log_p.gather(-1, pair)).sum(-1)
 
@@ -160,6 +168,7 @@ def unimix_logits(logits: torch.Tensor, unimix: float = 0.01) -> torch.Tensor:
     """
     if not 0.0 <= unimix <= 1.0:
         raise ValueError(f"unimix is a mixing weight in [0, 1], got {unimix!r}")
+    logits = _full(logits)  # NOTE(precision): float32 (see machine.py): log p of 1e-4 needs it
     if unimix == 0.0:
         return logits.log_softmax(-1)
     # [DV3] p = (1 - u) * softmax(logits) + u / V   ("unimix", u = 1 %)
@@ -167,24 +176,28 @@ def unimix_logits(logits: torch.Tensor, unimix: float = 0.01) -> torch.Tensor:
     return probs.log()
 
 
-def sample_straight_through(logits: torch.Tensor) -> torch.Tensor:
+def sample_straight_through(logits: torch.Tensor,
+                            probs: torch.Tensor | None = None) -> torch.Tensor:
     """A one-hot sample of ``softmax(logits)`` that passes the probabilities' gradient back.
 
     The forward value is exactly one-hot; the backward pass treats it as if it were ``probs``.
+    ``probs``: ``softmax(logits)`` if the caller has it already (saves computing it again).
 
     Shapes: ``(..., V) -> (..., V)``.
 
     Introduced in: notebooks/02_rssm.ipynb
     """
-    probs = logits.softmax(-1)
-    num_classes = probs.shape[-1]
+    probs = logits.softmax(-1) if probs is None else probs
     # Inverse-CDF sampling: the class whose slice of the cumulative sum holds a uniform u. The
     # same distribution as torch.multinomial(probs, 1), which draws one exponential per class and
     # took ten times as long here (1024 x 32 latents per imagined step).
     cdf = probs.detach().cumsum(-1)  # (..., V)
     u = torch.rand_like(cdf[..., :1]) * cdf[..., -1:]  # (..., 1), uniform on [0, total mass)
-    index = torch.searchsorted(cdf, u, right=True).squeeze(-1).clamp(max=num_classes - 1)
-    sample = F.one_hot(index, num_classes).to(probs)
+    index = torch.searchsorted(cdf, u, right=True).clamp(max=probs.shape[-1] - 1)  # (..., 1)
+    # one-hot by scatter into zeros: F.one_hot would build an int64 tensor and convert it
+    sample = torch.zeros_like(probs).scatter_(-1, index, 1.0)
+    if not probs.requires_grad:  # in a dream without autograd the bracket below is 0 anyway
+        return sample
     # [DV2 Alg. 1] z = sample + (probs - sg(probs)); the bracket is exactly 0 in the forward pass
     return sample + (probs - probs.detach())
 
@@ -208,12 +221,14 @@ class OneHotCategorical:
 
     def sample(self) -> torch.Tensor:
         """A one-hot sample with straight-through gradients (see ``sample_straight_through``)."""
-        return sample_straight_through(self.logits)
+        return sample_straight_through(self.logits, self.probs)
 
     def mode(self) -> torch.Tensor:
         """The most likely class, one-hot, with the same straight-through gradient as ``sample``."""
-        index = self.logits.argmax(-1)
-        mode = F.one_hot(index, self.logits.shape[-1]).to(self.probs)
+        index = self.logits.argmax(-1, keepdim=True)  # (..., 1)
+        mode = torch.zeros_like(self.probs).scatter_(-1, index, 1.0)
+        if not self.probs.requires_grad:
+            return mode
         return mode + (self.probs - self.probs.detach())
 
     def log_prob(self, x: torch.Tensor) -> torch.Tensor:
@@ -240,7 +255,8 @@ def categorical_kl(lhs_logits: torch.Tensor, rhs_logits: torch.Tensor) -> torch.
     if lhs_logits.ndim < 2 or lhs_logits.shape != rhs_logits.shape:
         raise ValueError(f"categorical_kl expects two (..., S, V) logits of one shape, got "
                          f"{tuple(lhs_logits.shape)} and {tuple(rhs_logits.shape)}")
-    log_q, log_p = lhs_logits.log_softmax(-1), rhs_logits.log_softmax(-1)
+    # NOTE(precision): float32, whatever the logits arrive in
+    log_q, log_p = _full(lhs_logits).log_softmax(-1), _full(rhs_logits).log_softmax(-1)
     # KL[q || p] = sum_s sum_v q_sv * (log q_sv - log p_sv)
     return (log_q.exp() * (log_q - log_p)).sum((-2, -1))
 

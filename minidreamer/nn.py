@@ -66,14 +66,51 @@ class OneHotFeatures(NamedTuple):
     columns: torch.Tensor  # (..., S) long
 
 
-def one_hot_features(deter: torch.Tensor, stoch: torch.Tensor) -> OneHotFeatures:
+def one_hot_features(deter: torch.Tensor, stoch: torch.Tensor,
+                     dtype: torch.dtype | None = None) -> OneHotFeatures:
     """``OneHotFeatures`` of a state's ``deter (..., D)`` and one-hot ``stoch (..., S, V)``.
+
+    ``dtype``: h converted once here (e.g. to bf16 under autocast) rather than by every head
+    that reads it (five per actor-critic update).
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
+    deter = deter if dtype is None else deter.to(dtype)
     S, V = stoch.shape[-2:]
     offsets = V * torch.arange(S, device=stoch.device)  # (S,)
-    return OneHotFeatures(deter, stoch.argmax(-1) + offsets)
+    # k_s = z_s . (0, 1, ..., V-1): exact for a one-hot z, and a matrix-vector product instead of
+    # argmax, which took 9x as long (1024 x 16 imagined states of 32 x 32 latents: 18 vs 2 ms)
+    classes = stoch.float() @ torch.arange(V, dtype=torch.float32, device=stoch.device)  # (..., S)
+    return OneHotFeatures(deter, classes.long() + offsets)
+
+
+class LookupSum(torch.autograd.Function):
+    """``out[m] = sum_s table[columns[m, s]]`` (``embedding_bag(mode="sum")``), whose backward
+    adds each output's gradient into the S rows it read, one ``index_add_`` per variable s.
+
+    The same numbers as ``embedding_bag``'s own backward, in float32 whatever the gradient
+    arrives in, and 2.3x faster on the CPU (1024 x 16 imagined states, 32 x 32 latents, 256
+    units: 25 vs 58 ms for forward and backward). Tested against ``embedding_bag``.
+
+    Shapes: columns ``(M, S)`` long, table ``(R, out)`` -> ``(M, out)``.
+
+    Introduced in: notebooks/03_dreamer.ipynb
+    """
+
+    @staticmethod
+    def forward(ctx, columns: torch.Tensor, table: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(columns)
+        ctx.table_shape = table.shape
+        return F.embedding_bag(columns, table, mode="sum")
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        (columns,) = ctx.saved_tensors
+        grad = grad.float()
+        grad_table = grad.new_zeros(ctx.table_shape)  # (R, out)
+        for column in columns.unbind(1):  # S x (M,): variable s adds its M rows in
+            grad_table.index_add_(0, column, grad)
+        return None, grad_table
 
 
 class FeatureLinear(nn.Linear):
@@ -94,9 +131,9 @@ class FeatureLinear(nn.Linear):
         out = x.dense @ self.weight[:, :D].T  # (..., D) -> (..., out)
         # (S*V, out): one row per column of flatten(z); contiguous, or embedding_bag is 25x slower
         table = self.weight[:, D:].T.contiguous()
-        picked = F.embedding_bag(x.columns.reshape(-1, S), table, mode="sum")  # (M, out)
-        out = out + picked.reshape(out.shape)
-        return out if self.bias is None else out + self.bias
+        picked = LookupSum.apply(x.columns.reshape(-1, S), table)  # (M, out)
+        out = out + picked.reshape(out.shape).to(out.dtype)  # in out's dtype (bf16 under autocast)
+        return out if self.bias is None else out + self.bias.to(out.dtype)
 
 
 class MLP(nn.Module):

@@ -23,12 +23,12 @@ from __future__ import annotations
 import dataclasses
 import os
 
-import torch
-
+from minidreamer import machine
 from minidreamer.actor_critic import ActorCriticConfig
 from minidreamer.agent import AgentConfig
 from minidreamer.controller import ControllerConfig
 from minidreamer.envs import GrowingBlackout
+from minidreamer.machine import device  # noqa: F401  (presets.device(), as before)
 from minidreamer.experiments import TransformerRun
 from minidreamer.mdnrnn import MDNRNNConfig
 from minidreamer.pacman import PacmanRun
@@ -286,23 +286,9 @@ def load_preset(name: str | None = None) -> Preset:
     return PRESETS[name]()
 
 
-def device() -> torch.device:
-    """CUDA when PyTorch sees a GPU, else the CPU; ``MINIDREAMER_DEVICE`` overrides (e.g. ``cpu``).
-
-    Introduced in: notebooks/00_start_here.ipynb
-    """
-    name = os.environ.get("MINIDREAMER_DEVICE", "").strip()
-    if name:
-        try:
-            return torch.device(name)
-        except RuntimeError as e:
-            raise ValueError(f"MINIDREAMER_DEVICE={name!r} is not a torch device: {e}") from None
-    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-
-
 def describe(preset: Preset) -> str:
-    """The one line every notebook prints first: ``preset: small · device: cpu``.
+    """The one line every notebook prints first: ``preset: small · device: cpu · precision: ...``.
 
     Introduced in: notebooks/00_start_here.ipynb
     """
-    return f"preset: {preset.name} · device: {device()}"
+    return f"preset: {preset.name} · {machine.describe()}"

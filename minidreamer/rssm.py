@@ -162,15 +162,30 @@ class RSSM(nn.Module):
         dist = self._dist(self.prior_net(deter))
         return State(deter, dist.mode(), dist.logits)
 
+    def recur(self, state: State, action: torch.Tensor) -> torch.Tensor:
+        """The deterministic step ``h_t = GRU(h_{t-1}, [z_{t-1}, a_{t-1}])``.
+
+        Shapes: state ``(B, ...)``, action ``(B, A)`` -> h ``(B, D)``.
+        """
+        x = self.img_in(torch.cat([state.stoch.flatten(-2), action], -1))  # (B, S*V + A) -> (B, E)
+        return self.gru(x, state.deter)
+
     def img_step(self, state: State, action: torch.Tensor, sample: bool = True) -> State:
         """One step of the prior: ``h_t = GRU(h_{t-1}, [z_{t-1}, a_{t-1}])``, ``z_t ~ p(z | h_t)``.
 
         Shapes: state ``(B, ...)``, action ``(B, A)`` -> prior state ``(B, ...)``.
         """
-        x = self.img_in(torch.cat([state.stoch.flatten(-2), action], -1))  # (B, S*V + A) -> (B, E)
-        deter = self.gru(x, state.deter)
+        deter = self.recur(state, action)
         dist = self._dist(self.prior_net(deter))
         return State(deter, dist.sample() if sample else dist.mode(), dist.logits)
+
+    def posterior(self, deter: torch.Tensor, embed: torch.Tensor) -> State:
+        """The correction ``z_t ~ q(z_t | h_t, e_t)``: the state after seeing frame t.
+
+        Shapes: deter ``(B, D)``, embed ``(B, E)`` -> posterior state ``(B, ...)``.
+        """
+        dist = self._dist(self.post_net(torch.cat([deter, embed], -1)))  # (B, D + E)
+        return State(deter, dist.sample(), dist.logits)
 
     def obs_step(self, state: State, action: torch.Tensor, embed: torch.Tensor,
                  is_first: torch.Tensor, observed=None) -> tuple[State, State]:
@@ -184,8 +199,7 @@ class RSSM(nn.Module):
         """
         state, action = self._reset(state, action, is_first)
         prior = self.img_step(state, action)
-        dist = self._dist(self.post_net(torch.cat([prior.deter, embed], -1)))  # (B, D + E)
-        return State(prior.deter, dist.sample(), dist.logits), prior
+        return self.posterior(prior.deter, embed), prior
 
     def _reset(self, state: State, action: torch.Tensor, is_first: torch.Tensor):
         """Replace the state by the initial one and the action by zeros where ``is_first``."""
@@ -210,15 +224,20 @@ class RSSM(nn.Module):
         """
         state = self.initial(embed.shape[0]) if state is None else state
         prev_action = torch.cat([torch.zeros_like(action[:, :1]), action[:, :-1]], 1)  # (B, T, A)
-        posts, priors = [], []
+        posts = []
         # unbind, not [:, t]: the backward pass of T unbinds is one stack, while that of T
         # slices adds T zero-padded copies of the whole (B, T, E) gradient
         steps = zip(prev_action.unbind(1), embed.unbind(1), is_first.unbind(1))
-        for prev, emb, first in steps:
-            state, prior = self.obs_step(state, prev, emb, first)
+        for prev, emb, first in steps:  # obs_step without its prior: only h_t feeds the next step
+            state, prev = self._reset(state, prev, first)
+            state = self.posterior(self.recur(state, prev), emb)
             posts.append(state)
-            priors.append(prior)
-        return State.stack(posts), State.stack(priors)
+        post = State.stack(posts)  # (B, T, ...)
+        # The prior p(z_t | h_t) reads h_t alone, so it is computed for all T steps at once after
+        # the loop: the same numbers as obs_step's, one large product instead of T small ones
+        # (port sizes, B x T = 16 x 64: observe's forward 126 -> ms, see benchmarks/update.py).
+        dist = self._dist(self.prior_net(post.deter))  # (B, T, D) -> (B, T, S, V)
+        return post, State(post.deter, dist.sample(), dist.logits)
 
     def imagine(self, start: State, policy, horizon: int) -> tuple[State, torch.Tensor]:
         """Dream ``horizon`` steps from ``start`` with ``policy(state) -> action``.

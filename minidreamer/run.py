@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from minidreamer import machine
 from minidreamer.agent import Dreamer, load_checkpoint, save_checkpoint
 from minidreamer.envs import (Blackout, FixedBlackout, GrowingBlackout, RandomBlackout,
                               blackout_spec, make_env, parse_blackout)
@@ -365,7 +366,7 @@ def setup_run(env_id: str, preset_name: str | None, device: str | None = None, s
     env = make_env(env_id, size=run.size, **run.kwargs_of(0))
     torch.manual_seed(seed)
     agent = Dreamer(agent_config, env.observation_space, env.action_space)
-    return preset, agent.to(torch.device(device) if device else presets.device()), run
+    return preset, agent.to(torch.device(device) if device else machine.device()), run
 
 
 def write_run_config(out_dir: str, preset_name: str, run: RunConfig, core: dict) -> None:

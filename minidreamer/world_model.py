@@ -141,7 +141,7 @@ class WorldModel(nn.Module):
 
     def cont(self, features: torch.Tensor) -> torch.Tensor:
         """The predicted probability that the episode continues after this step."""
-        return torch.sigmoid(self.cont_head(features).squeeze(-1))
+        return torch.sigmoid(self.cont_head(features).squeeze(-1).float())
 
     def decode(self, features: torch.Tensor) -> torch.Tensor:
         """Reconstructed observations in the encoder's input units."""
@@ -182,7 +182,7 @@ def world_model_loss(model: WorldModel, obs, action, reward, is_first, is_termin
     # [DV3 Eq. 9] reward: cross-entropy of the two-hot of symlog(r) under the predicted bins
     terms["loss_reward"] = twohot_loss(model.reward_head(feat), symlog(reward), model.bins).mean()
     # continue: Bernoulli with target 1 - is_terminal
-    cont_logit = model.cont_head(feat).squeeze(-1)
+    cont_logit = model.cont_head(feat).squeeze(-1).float()
     terms["loss_cont"] = F.binary_cross_entropy_with_logits(cont_logit, 1.0 - is_terminal.float())
     # [DV3 Eq. 5] KL balancing with free bits
     loss_dyn, loss_rep = kl_balance(post.logits, prior.logits, c.free_nats)

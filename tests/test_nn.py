@@ -99,3 +99,32 @@ def test_subpixel_layer_is_the_transposed_conv_it_replaces(channels_in, channels
     torch.testing.assert_close(outs[0], outs[1], atol=1e-5, rtol=1e-5)
     for a, b in zip(*grads):
         torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4)
+
+
+def test_lookup_sum_equals_embedding_bag_in_outputs_and_gradients():
+    import torch.nn.functional as F
+    torch.manual_seed(0)
+    S, V, M, out = 3, 4, 50, 6
+    columns = torch.randint(0, V, (M, S)) + V * torch.arange(S)
+    table = torch.randn(S * V, out, requires_grad=True)
+    grad = torch.randn(M, out)
+    ref_out = F.embedding_bag(columns, table, mode="sum")
+    (ref_grad,) = torch.autograd.grad(ref_out, table, grad)
+    fast_out = nn.LookupSum.apply(columns, table)
+    (fast_grad,) = torch.autograd.grad(fast_out, table, grad)
+    assert torch.equal(fast_out, ref_out)
+    assert torch.allclose(fast_grad, ref_grad, atol=1e-6)
+    # a bf16 gradient (autocast's) is summed in float32 into the float32 table
+    (bf16_grad,) = torch.autograd.grad(nn.LookupSum.apply(columns, table), table,
+                                       grad.bfloat16())
+    assert bf16_grad.dtype == torch.float32
+    assert torch.allclose(bf16_grad, ref_grad, atol=0.05)
+
+
+def test_one_hot_features_classes_are_the_argmax():
+    torch.manual_seed(0)
+    k = torch.randint(0, 5, (7, 3, 4))
+    stoch = torch.nn.functional.one_hot(k, 5).float()  # (7, 3, S=4, V=5)
+    feat = one_hot_features(torch.randn(7, 3, 2), stoch, torch.bfloat16)
+    assert torch.equal(feat.columns, stoch.argmax(-1) + 5 * torch.arange(4))
+    assert feat.dense.dtype == torch.bfloat16

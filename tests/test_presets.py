@@ -44,5 +44,5 @@ def test_device(monkeypatch):
     with pytest.raises(ValueError, match="gpu0"):
         presets.device()
     monkeypatch.setenv("MINIDREAMER_DEVICE", "cpu")
-    assert presets.describe(presets.tiny()) == "preset: tiny · device: cpu"
+    assert presets.describe(presets.tiny()).startswith("preset: tiny · device: cpu · precision: ")
     assert presets.describe(presets.tiny()).startswith("preset: tiny · device: ")

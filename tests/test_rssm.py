@@ -86,3 +86,31 @@ def test_bad_config_names_the_field(field, value):
         RSSMConfig(**{field: value})
     with pytest.raises(ValueError, match="out of range"):
         RSSMConfig(stoch_vars=512, stoch_classes=512)
+
+
+def test_observe_equals_obs_step_run_over_the_sequence(monkeypatch):
+    """observe computes the prior after its loop (it reads h alone): the same posteriors, prior
+    logits and h as obs_step step by step. Sampling is made deterministic (the mode) so that the
+    two orders of random draws cannot differ; gradients are compared too."""
+    from minidreamer.distributions import OneHotCategorical
+    monkeypatch.setattr(OneHotCategorical, "sample", OneHotCategorical.mode)
+    rssm = make()
+    embed = torch.randn(B, T, E, requires_grad=True)
+    action = torch.randn(B, T, A)
+    is_first = torch.zeros(B, T, dtype=torch.bool)
+    is_first[:, 0] = is_first[1, 3] = True  # a reset inside a segment
+    posts, priors = rssm.observe(embed, action, is_first)
+    state, prev, ref_posts, ref_priors = rssm.initial(B), torch.zeros(B, A), [], []
+    for t in range(T):
+        state, prior = rssm.obs_step(state, prev, embed[:, t], is_first[:, t])
+        ref_posts.append(state)
+        ref_priors.append(prior)
+        prev = action[:, t]
+    ref_post, ref_prior = State.stack(ref_posts), State.stack(ref_priors)
+    for a, b in [(posts.deter, ref_post.deter), (posts.stoch, ref_post.stoch),
+                 (posts.logits, ref_post.logits), (priors.logits, ref_prior.logits),
+                 (priors.stoch, ref_prior.stoch)]:
+        assert torch.allclose(a, b, atol=1e-6)
+    grads = torch.autograd.grad((posts.logits.sum() + priors.logits.pow(2).sum()), embed)[0]
+    ref = torch.autograd.grad((ref_post.logits.sum() + ref_prior.logits.pow(2).sum()), embed)[0]
+    assert torch.allclose(grads, ref, atol=1e-5)

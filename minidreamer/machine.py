@@ -1,0 +1,149 @@
+"""Where the arithmetic runs and in what number format: the device and the precision.
+
+Two settings shared by every training loop, in a module below all of them (so the loops and the
+presets both import it, and imports keep running one way):
+
+* ``device()``: CUDA when PyTorch sees a GPU, else the CPU; ``MINIDREAMER_DEVICE`` overrides.
+* ``precision()``: ``float32``, ``bfloat16`` or ``auto``; ``MINIDREAMER_PRECISION`` overrides.
+
+**bfloat16** keeps float32's 8 exponent bits and drops 16 of its 23 mantissa bits: the same range
+(no loss scaling needed, unlike float16), about 3 significant digits. Many CPUs have units that
+multiply bf16 matrices several times faster than fp32 (Intel's AMX and AVX512-BF16, Arm's BF16
+extension); most laptops do not, and there bf16 is *slower* than fp32. So ``auto`` measures: a
+short matrix-product probe in both formats (a few tens of milliseconds, once per process), bf16
+only if it is clearly faster. On CUDA, ``auto`` is bf16 where the GPU supports it.
+
+The loops use bf16 as *mixed* precision (``autocast``): the parameters and the optimiser's
+moments stay float32 (an update of 1e-4 x a weight of 1 is below bf16's resolution and would
+vanish), the matrix products and convolutions run in bf16, and the numerically delicate parts
+are computed in float32 where they happen (the module that does each says so with
+``NOTE(precision)``): log-softmax and the KL, the two-hot losses, the categorical sampling, the
+lambda-returns and their percentiles, the MDN's log-likelihood and sampling.
+
+References:
+    [BF16] Kalamkar et al., "A Study of BFLOAT16 for Deep Learning Training", arXiv:1905.12322.
+
+Introduced in: notebooks/00_start_here.ipynb
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import os
+import time
+
+import torch
+
+PRECISIONS = ("float32", "bfloat16", "auto")
+DEVICE_VAR, PRECISION_VAR = "MINIDREAMER_DEVICE", "MINIDREAMER_PRECISION"
+# auto picks bf16 on a CPU only if its probe matmul is at least this many times faster than fp32
+AUTO_MIN_SPEEDUP = 1.5
+
+
+def device() -> torch.device:
+    """CUDA when PyTorch sees a GPU, else the CPU; ``MINIDREAMER_DEVICE`` overrides (e.g. ``cpu``).
+
+    Introduced in: notebooks/00_start_here.ipynb
+    """
+    name = os.environ.get(DEVICE_VAR, "").strip()
+    if name:
+        try:
+            return torch.device(name)
+        except RuntimeError as e:
+            raise ValueError(f"{DEVICE_VAR}={name!r} is not a torch device: {e}") from None
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def _matmul_rate(dtype: torch.dtype, size: int = 512, reps: int = 8) -> float:
+    """Matrix products per second of two ``size x size`` matrices in ``dtype`` on the CPU."""
+    a, b = torch.randn(size, size).to(dtype), torch.randn(size, size).to(dtype)
+    a @ b  # warm-up (the first call may pick and set up a kernel)
+    best = float("inf")
+    for _ in range(reps):  # the best of several: the probe must not be fooled by one stall
+        t0 = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t0)
+    return 1.0 / best
+
+
+@functools.cache
+def bf16_speedup(device_type: str = "cpu") -> float:
+    """How many times faster a 512^3 matrix product runs in bf16 than in fp32 on this CPU
+    (measured once per process, ~50 ms); 0 where bf16 is not available.
+
+    Introduced in: notebooks/00_start_here.ipynb
+    """
+    if device_type != "cpu":
+        raise ValueError(f"bf16_speedup probes the CPU; got device type {device_type!r}")
+    try:
+        return _matmul_rate(torch.bfloat16) / _matmul_rate(torch.float32)
+    except RuntimeError:  # a build without bf16 matmuls
+        return 0.0
+
+
+def check_precision(name: str, where: str = "") -> str:
+    """``name`` if it is one of ``PRECISIONS``, else a ValueError naming it and the choices.
+
+    Introduced in: notebooks/00_start_here.ipynb
+    """
+    name = str(name).strip().lower()
+    if name not in PRECISIONS:
+        raise ValueError(f"precision {name!r}{where} is not one of {', '.join(PRECISIONS)}")
+    return name
+
+
+def precision(name: str | None = None, on: torch.device | str | None = None) -> torch.dtype:
+    """The dtype the training loops compute in: ``torch.float32`` or ``torch.bfloat16``.
+
+    ``name`` is ``"float32"``, ``"bfloat16"`` or ``"auto"``; None reads ``MINIDREAMER_PRECISION``
+    (default ``auto``). ``on`` is the device (default ``device()``); ``auto`` measures it (see the
+    module docstring).
+
+    Introduced in: notebooks/00_start_here.ipynb
+    """
+    where = ""
+    if name is None:
+        name = os.environ.get(PRECISION_VAR, "").strip() or "auto"
+        where = f" (from ${PRECISION_VAR})"
+    name = check_precision(name, where)
+    on = torch.device(on) if on is not None else device()
+    if name == "float32":
+        return torch.float32
+    if name == "bfloat16":
+        return torch.bfloat16
+    if on.type == "cuda":
+        return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float32
+    if on.type == "cpu":
+        return torch.bfloat16 if bf16_speedup("cpu") >= AUTO_MIN_SPEEDUP else torch.float32
+    return torch.float32  # other backends (mps, ...): not measured here, so the safe choice
+
+
+def autocast(dtype: torch.dtype, on: torch.device | str):
+    """The context the loops run their forward passes in: bf16 autocast, or nothing for fp32.
+
+    Introduced in: notebooks/00_start_here.ipynb
+    """
+    on = torch.device(on)
+    if dtype == torch.float32:
+        return contextlib.nullcontext()
+    if dtype != torch.bfloat16:
+        raise ValueError(f"autocast takes torch.float32 or torch.bfloat16, got {dtype}")
+    return torch.autocast(on.type, dtype=torch.bfloat16)
+
+
+def dtype_name(dtype: torch.dtype) -> str:
+    """``torch.bfloat16`` -> ``"bfloat16"``: the name ``precision`` takes back.
+
+    Introduced in: notebooks/00_start_here.ipynb
+    """
+    return str(dtype).removeprefix("torch.")
+
+
+def describe() -> str:
+    """``device: cpu · precision: bfloat16``, as every notebook prints it after the preset.
+
+    Introduced in: notebooks/00_start_here.ipynb
+    """
+    on = device()
+    return f"device: {on} · precision: {dtype_name(precision(on=on))}"
