@@ -1,35 +1,43 @@
-"""Time one full Dreamer update (world model + actor + critic), split into its parts.
+"""Time one full Dreamer update (world model + actor + critic) in float32 and bf16, side by side.
 
-    python benchmarks/update.py [--updates 5] [--skip-large]
+    python benchmarks/update.py [--updates 7] [--skip-large]
 
-Two sizes, measured in one run on this machine:
+Sizes, each measured in both precisions in one run on this machine (bf16 only where this CPU or
+GPU runs it; the column says what ``machine.precision("auto")`` picks here):
 
-* the `small` preset's agent on 32x32 Catch frames, batch 16x16;
+* the `small` preset's Catch agent on 32x32 frames, batch 16x16;
 * the sizes at which a widely used PyTorch port of DreamerV3 was timed on these 2-core machines
-  (batch 16x64, 32x32 latents, 256 units, CNN depth 16, horizon 15): about 3.5 s per update at
-  32x32 images and 4.3-5.0 s at 64x64 (figures from the issue tracker, not rerun here).
+  (batch 16x64, 32x32 latents, 256 units, CNN depth 16, horizon 15): 3.0-3.5 s per update at
+  32x32 images and 4.0-5.0 s at 64x64 (figures from the issue tracker, not rerun here).
 
-At the port's sizes it also prints the update's arithmetic (GFLOP of matrix products and convs)
-and the time that arithmetic alone would take at this machine's best matmul rate: a floor that no
-implementation of the same update reaches on these cores.
+Each part is timed call by call after a warm-up; the median is printed with the range. At the
+port's sizes it also prints the update's arithmetic (GFLOP of matrix products and convs, counted
+by ``torch.utils.flop_counter``) and the time that arithmetic alone takes at this machine's best
+matmul rate in each precision: a floor no implementation of the same update reaches here.
 
 No timing is asserted anywhere; this prints what it measures.
 """
 
 import argparse
 import os
+import platform
+import statistics
 import time
 
 import numpy as np
 import torch
 from gymnasium import spaces
 
-from minidreamer import presets
+from minidreamer import machine, presets
 from minidreamer.actor_critic import ActorCriticConfig
 from minidreamer.agent import AgentConfig, Dreamer
 from minidreamer.rssm import RSSMConfig
 from minidreamer.train import batch_to_torch
 from minidreamer.world_model import WorldModelConfig, world_model_loss
+
+PORT = AgentConfig(WorldModelConfig(cnn_depth=16, mlp_units=256),
+                   RSSMConfig(deter_size=256, stoch_vars=32, stoch_classes=32, hidden=256),
+                   ActorCriticConfig(units=256, imag_horizon=15))
 
 
 def fake_batch(B, T, size, A, rng):
@@ -42,13 +50,26 @@ def fake_batch(B, T, size, A, rng):
             "is_terminal": np.zeros((B, T), bool)}
 
 
-def time_parts(agent: Dreamer, batch, updates: int) -> dict[str, float]:
-    """Seconds per update of the world-model step, the actor-critic step, and both."""
+def per_call(fn, calls: int) -> list[float]:
+    """Seconds of each of ``calls`` calls of ``fn``, after one warm-up call."""
+    fn()
+    times = []
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def time_parts(agent: Dreamer, batch, calls: int) -> dict[str, list[float]]:
+    """Per-call seconds of the world-model step, the actor-critic step, and the full update."""
     wm, ac = agent.world_model, agent.actor_critic
     data = batch_to_torch(batch)
+    dtype = agent.compute_dtype(data["reward"].numel())
 
     def wm_step():
-        loss, _, post = world_model_loss(wm, **data)
+        with machine.autocast(dtype, agent.device):
+            loss, _, post = world_model_loss(wm, **data)
         agent.wm_opt.zero_grad(set_to_none=True)
         loss.backward()
         agent.wm_opt.step()
@@ -56,71 +77,85 @@ def time_parts(agent: Dreamer, batch, updates: int) -> dict[str, float]:
 
     start_states = wm_step()
     cont = torch.ones(len(start_states.deter))
-    out = {}
-    for name, fn in [("world model", wm_step),
-                     ("actor-critic", lambda: ac.update(wm, start_states, cont)),
-                     ("full update", lambda: agent.train_step(batch))]:
-        fn()  # warm-up
-        t0 = time.perf_counter()
-        for _ in range(updates):
-            fn()
-        out[name] = (time.perf_counter() - t0) / updates
-    return out
+    return {"world model": per_call(wm_step, calls),
+            "actor-critic": per_call(lambda: ac.update(wm, start_states, cont, dtype), calls),
+            "full update": per_call(lambda: agent.train_step(batch), calls)}
 
 
-def arithmetic_floor(agent, batch) -> tuple[float, float]:
-    """FLOPs of one full update (matrix products and convolutions, forward and backward, counted
-    by ``torch.utils.flop_counter``) and the fastest this machine could do them: at the rate of
-    one large (2048 x 2048) matrix product, the best case for these cores."""
+def matmul_rate(dtype: torch.dtype, n: int = 2048, reps: int = 5) -> float:
+    """FLOP/s of an n x n x n matrix product in ``dtype`` (the best of ``reps``)."""
+    a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
+    a @ b
+    best = min(per_call(lambda: a @ b, reps))
+    return 2 * n**3 / best
+
+
+def update_flops(agent: Dreamer, batch) -> float:
+    """FLOPs of one full update: matrix products and convolutions, forward and backward."""
     from torch.utils.flop_counter import FlopCounterMode
     counter = FlopCounterMode(display=False)
     with counter:
         agent.train_step(batch)
-    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
-    a @ b  # warm-up
-    t0 = time.perf_counter()
-    for _ in range(10):
-        a @ b
-    rate = 10 * 2 * 2048**3 / (time.perf_counter() - t0)
-    return counter.get_total_flops(), rate
+    return counter.get_total_flops()
 
 
-def report(label, agent, B, T, size, updates, rng):
-    parts = time_parts(agent, fake_batch(B, T, size, 3, rng), updates)
-    print(f"\n{label}: batch {B}x{T}, {size}x{size} frames")
-    for name, seconds in parts.items():
-        print(f"  {name:14s} {seconds:7.3f} s")
-    print(f"  replayed steps per second: {B * T / parts['full update']:.0f}")
-    return parts
+def precisions() -> list[str]:
+    """float32, and bfloat16 where this machine runs bf16 matmuls at all."""
+    return ["float32"] + (["bfloat16"] if machine.bf16_speedup("cpu") > 0 else [])
+
+
+def report(label, config, obs_size, B, T, calls, rng, floor=False):
+    batch = fake_batch(B, T, obs_size, 3, rng)
+    obs = spaces.Box(0, 255, (1, obs_size, obs_size), np.uint8)
+    results = {}
+    for name in precisions():
+        torch.manual_seed(0)
+        agent = Dreamer(config, obs, spaces.Discrete(3), precision=name)
+        results[name] = time_parts(agent, batch, calls)
+    names = list(results)
+    rows, width = B * T, config.actor_critic.units
+    speedup = machine.bf16_speedup("cpu", rows, width)
+    auto = machine.dtype_name(machine.precision("auto", "cpu", rows, width))
+    print(f"\n{label}: batch {B}x{T}, {obs_size}x{obs_size} frames; median s [min-max] of "
+          f"{calls} calls; auto's probe ({rows} x {width} block): bf16 {speedup:.2f}x -> {auto}")
+    print("  part          " + "".join(f"{n:>24s}" for n in names))
+    for part in results[names[0]]:
+        cells = []
+        for n in names:
+            t = results[n][part]
+            cells.append(f"{statistics.median(t):7.3f} [{min(t):.3f}-{max(t):.3f}]")
+        print(f"  {part:14s}" + "".join(f"{c:>24s}" for c in cells))
+    full = {n: statistics.median(results[n]["full update"]) for n in names}
+    if len(names) == 2:
+        print(f"  bf16 / fp32 full update: {full['float32'] / full['bfloat16']:.2f}x faster")
+    if floor:
+        flops = update_flops(agent, batch)
+        print(f"  arithmetic: {flops / 1e9:.0f} GFLOP per update")
+        for n in names:
+            rate = matmul_rate(getattr(torch, n))
+            print(f"  {n:9s} floor at {rate / 1e9:5.0f} GFLOP/s (2048^3 matmul here): "
+                  f"{flops / rate:.2f} s; the update is {full[n] / (flops / rate):.1f}x that")
+    return full
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--updates", type=int, default=5, help="timed updates per part")
+    parser.add_argument("--updates", type=int, default=7, help="timed calls per part")
     parser.add_argument("--skip-large", action="store_true", help="only the small sizes")
     args = parser.parse_args()
-    torch.manual_seed(0)
     rng = np.random.default_rng(0)
-    print(f"machine: {os.cpu_count()} CPU cores, torch {torch.__version__}, "
-          f"{torch.get_num_threads()} threads")
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
+          f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     config, run = presets.small().dreamer_for("minidreamer/Catch-v0")
-    obs = spaces.Box(0, 255, (1, run.size, run.size), np.uint8)
-    agent = Dreamer(config, obs, spaces.Discrete(3))
-    report("small preset", agent, run.batch_size, run.seq_len, run.size, args.updates, rng)
+    report("small preset (Catch agent)", config, run.size, run.batch_size, run.seq_len,
+           args.updates, rng)
     if args.skip_large:
         return
-    port = AgentConfig(WorldModelConfig(cnn_depth=16, mlp_units=256),
-                       RSSMConfig(deter_size=256, stoch_vars=32, stoch_classes=32, hidden=256),
-                       ActorCriticConfig(units=256, imag_horizon=15))
-    for size, theirs in [(32, "about 3.5 s"), (64, "4.3-5.0 s")]:
-        obs = spaces.Box(0, 255, (1, size, size), np.uint8)
-        agent = Dreamer(port, obs, spaces.Discrete(3))
-        parts = report("port sizes", agent, 16, 64, size, max(1, args.updates // 2), rng)
-        print(f"  the port at these sizes: {theirs} per update "
-              f"(minidreamer: {parts['full update']:.2f} s)")
-        flops, rate = arithmetic_floor(agent, fake_batch(16, 64, size, 3, rng))
-        print(f"  arithmetic: {flops / 1e9:.0f} GFLOP per update; at {rate / 1e9:.0f} GFLOP/s (a "
-              f"2048^3 matmul here) that alone takes {flops / rate:.2f} s")
+    for size, theirs in [(32, "3.0-3.5 s"), (64, "4.0-5.0 s")]:
+        full = report("port sizes", PORT, size, 16, 64, max(3, args.updates // 2), rng,
+                      floor=True)
+        print(f"  the port at these sizes: {theirs} per update (minidreamer: "
+              + ", ".join(f"{n} {t:.2f} s" for n, t in full.items()) + ")")
 
 
 if __name__ == "__main__":

@@ -24,12 +24,15 @@ import sys
 
 
 def add_preset(parser: argparse.ArgumentParser) -> None:
-    """The ``--preset`` flag every training command shares.
+    """The ``--preset`` and ``--precision`` flags every training command shares.
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
     parser.add_argument("--preset", default=None, help="tiny, small or paper "
                         "(default: $MINIDREAMER_PRESET, else small)")
+    parser.add_argument("--precision", default=None, help="float32, bfloat16 or auto: what the "
+                        "updates compute in (default: $MINIDREAMER_PRECISION, else auto: bf16 "
+                        "where this machine is measurably faster at it)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -298,6 +301,9 @@ def main(argv: list[str] | None = None) -> int:
     Introduced in: notebooks/03_dreamer.ipynb
     """
     args = build_parser().parse_args(argv)
+    if getattr(args, "precision", None) is not None:  # every loop reads it (machine.precision)
+        from minidreamer.machine import PRECISION_VAR, check_precision
+        os.environ[PRECISION_VAR] = check_precision(args.precision, " (--precision)")
     if args.command in ("worldmodels", "blackouts", "ablations"):
         command = {"worldmodels": worldmodels, "blackouts": blackouts, "ablations": ablations}
         print(json.dumps(command[args.command](args)))

@@ -84,10 +84,11 @@ class Dreamer(torch.nn.Module):
     def device(self) -> torch.device:
         return next(self.parameters()).device
 
-    @property
-    def dtype(self) -> torch.dtype:
-        """What ``train_step`` computes in on this device: ``machine.precision(self.precision)``."""
-        return machine.precision(self.precision, self.device)
+    def compute_dtype(self, rows: int) -> torch.dtype:
+        """What ``train_step`` computes in for batches of ``rows = B * T`` replayed steps:
+        ``machine.precision`` of ``self.precision``, whose ``auto`` measures a block of the
+        actor-critic's width on that many rows (the dream starts from each of them)."""
+        return machine.precision(self.precision, self.device, rows, self.config.actor_critic.units)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, is_first: np.ndarray, greedy: bool = False,
@@ -124,8 +125,9 @@ class Dreamer(torch.nn.Module):
 
         Raises FloatingPointError naming the term if a loss is not finite.
         """
-        wm, dtype = self.world_model, self.dtype
+        wm = self.world_model
         data = batch_to_torch(batch, self.device)
+        dtype = self.compute_dtype(data["reward"].numel())
         with machine.autocast(dtype, self.device):  # the forward pass; backward follows its dtypes
             loss, terms, post = world_model_loss(wm, **data)
         bad = [k for k, v in terms.items() if not torch.isfinite(v)]

@@ -9,9 +9,10 @@ presets both import it, and imports keep running one way):
 **bfloat16** keeps float32's 8 exponent bits and drops 16 of its 23 mantissa bits: the same range
 (no loss scaling needed, unlike float16), about 3 significant digits. Many CPUs have units that
 multiply bf16 matrices several times faster than fp32 (Intel's AMX and AVX512-BF16, Arm's BF16
-extension); most laptops do not, and there bf16 is *slower* than fp32. So ``auto`` measures: a
-short matrix-product probe in both formats (a few tens of milliseconds, once per process), bf16
-only if it is clearly faster. On CUDA, ``auto`` is bf16 where the GPU supports it.
+extension); most laptops do not, and there bf16 is *slower* than fp32. Even with them, small
+matrices gain nothing and the casts to and from bf16 cost time. So ``auto`` measures: an MLP
+block of the model's own size, trained in both formats (tens of milliseconds, once per process
+and size), bf16 only if it is clearly faster. On CUDA, ``auto`` is bf16 where the GPU has it.
 
 The loops use bf16 as *mixed* precision (``autocast``): the parameters and the optimiser's
 moments stay float32 (an update of 1e-4 x a weight of 1 is below bf16's resolution and would
@@ -37,8 +38,8 @@ import torch
 
 PRECISIONS = ("float32", "bfloat16", "auto")
 DEVICE_VAR, PRECISION_VAR = "MINIDREAMER_DEVICE", "MINIDREAMER_PRECISION"
-# auto picks bf16 on a CPU only if its probe matmul is at least this many times faster than fp32
-AUTO_MIN_SPEEDUP = 1.5
+# auto picks bf16 on a CPU only if its probe block trains at least this many times faster
+AUTO_MIN_SPEEDUP = 1.3
 
 
 def device() -> torch.device:
@@ -55,30 +56,40 @@ def device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
-def _matmul_rate(dtype: torch.dtype, size: int = 512, reps: int = 8) -> float:
-    """Matrix products per second of two ``size x size`` matrices in ``dtype`` on the CPU."""
-    a, b = torch.randn(size, size).to(dtype), torch.randn(size, size).to(dtype)
-    a @ b  # warm-up (the first call may pick and set up a kernel)
+def _block_seconds(dtype: torch.dtype, rows: int, width: int, reps: int = 8) -> float:
+    """Seconds of one forward and backward pass of ``Linear -> LayerNorm -> SiLU -> Linear`` on
+    ``rows x width`` inputs, computed in ``dtype`` as the loops do (autocast for bf16); the
+    best of ``reps``. The block every model here is made of, casts and all."""
+    torch.manual_seed(0)
+    block = torch.nn.Sequential(torch.nn.Linear(width, width), torch.nn.LayerNorm(width),
+                                torch.nn.SiLU(), torch.nn.Linear(width, width))
+    x = torch.randn(rows, width)
     best = float("inf")
-    for _ in range(reps):  # the best of several: the probe must not be fooled by one stall
+    for i in range(reps + 1):  # the first call is a warm-up (kernels are picked and set up)
         t0 = time.perf_counter()
-        a @ b
-        best = min(best, time.perf_counter() - t0)
-    return 1.0 / best
+        with autocast(dtype, "cpu"):
+            y = block(x)
+        y.float().sum().backward()
+        if i:  # the best of several: the probe must not be fooled by one stall
+            best = min(best, time.perf_counter() - t0)
+    return best
 
 
 @functools.cache
-def bf16_speedup(device_type: str = "cpu") -> float:
-    """How many times faster a 512^3 matrix product runs in bf16 than in fp32 on this CPU
-    (measured once per process, ~50 ms); 0 where bf16 is not available.
+def bf16_speedup(device_type: str = "cpu", rows: int = 512, width: int = 512) -> float:
+    """How many times faster an MLP block of ``width`` units on ``rows`` inputs trains in bf16
+    than in fp32 on this CPU (measured once per process and size, ~10-50 ms); 0 where bf16 is
+    not available. Below 1 where the matrices are too small for the bf16 units to pay for the
+    casts (on the 2-core Xeon with AMX of 2026-12: 0.9x at 256 x 128, 3.5x at 1024 x 256).
 
     Introduced in: notebooks/00_start_here.ipynb
     """
     if device_type != "cpu":
         raise ValueError(f"bf16_speedup probes the CPU; got device type {device_type!r}")
     try:
-        return _matmul_rate(torch.bfloat16) / _matmul_rate(torch.float32)
-    except RuntimeError:  # a build without bf16 matmuls
+        return _block_seconds(torch.float32, rows, width) / _block_seconds(torch.bfloat16, rows,
+                                                                           width)
+    except RuntimeError:  # a build without bf16 kernels
         return 0.0
 
 
@@ -93,12 +104,13 @@ def check_precision(name: str, where: str = "") -> str:
     return name
 
 
-def precision(name: str | None = None, on: torch.device | str | None = None) -> torch.dtype:
+def precision(name: str | None = None, on: torch.device | str | None = None, rows: int = 512,
+              width: int = 512) -> torch.dtype:
     """The dtype the training loops compute in: ``torch.float32`` or ``torch.bfloat16``.
 
     ``name`` is ``"float32"``, ``"bfloat16"`` or ``"auto"``; None reads ``MINIDREAMER_PRECISION``
-    (default ``auto``). ``on`` is the device (default ``device()``); ``auto`` measures it (see the
-    module docstring).
+    (default ``auto``). ``on`` is the device (default ``device()``). On a CPU ``auto`` measures
+    an MLP block of the caller's size, ``rows`` inputs of ``width`` units (``bf16_speedup``).
 
     Introduced in: notebooks/00_start_here.ipynb
     """
@@ -115,7 +127,8 @@ def precision(name: str | None = None, on: torch.device | str | None = None) -> 
     if on.type == "cuda":
         return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float32
     if on.type == "cpu":
-        return torch.bfloat16 if bf16_speedup("cpu") >= AUTO_MIN_SPEEDUP else torch.float32
+        return (torch.bfloat16 if bf16_speedup("cpu", rows, width) >= AUTO_MIN_SPEEDUP
+                else torch.float32)
     return torch.float32  # other backends (mps, ...): not measured here, so the safe choice
 
 
@@ -140,10 +153,11 @@ def dtype_name(dtype: torch.dtype) -> str:
     return str(dtype).removeprefix("torch.")
 
 
-def describe() -> str:
-    """``device: cpu · precision: bfloat16``, as every notebook prints it after the preset.
+def describe(rows: int = 512, width: int = 512) -> str:
+    """``device: cpu · precision: bfloat16``, as every notebook prints it after the preset; the
+    precision that ``precision()`` gives a model of ``width`` units trained on ``rows`` inputs.
 
     Introduced in: notebooks/00_start_here.ipynb
     """
     on = device()
-    return f"device: {on} · precision: {dtype_name(precision(on=on))}"
+    return f"device: {on} · precision: {dtype_name(precision(None, on, rows, width))}"

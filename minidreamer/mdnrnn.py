@@ -118,6 +118,7 @@ class MDNRNN(nn.Module):
     def split(self, y: torch.Tensor) -> MDNOutput:
         """Cut the head's output into the mixture's parameters and the done logit."""
         K = self.config.mixtures
+        y = y.float()  # NOTE(precision): the mixture's likelihood and sampling in float32
         done, rest = y[..., 0], y[..., 1:]
         rest = rest.reshape(*y.shape[:-1], self.z_size, 3 * K)  # (..., Z*3K) -> (..., Z, 3K)
         logmix, mean, logstd = rest.split(K, -1)  # 3 x (..., Z, K)

@@ -291,4 +291,6 @@ def describe(preset: Preset) -> str:
 
     Introduced in: notebooks/00_start_here.ipynb
     """
-    return f"preset: {preset.name} · {machine.describe()}"
+    agent, run = preset.dreamer_for("minidreamer/Catch-v0")  # auto's choice for its agent
+    return (f"preset: {preset.name} · "
+            f"{machine.describe(run.batch_size * run.seq_len, agent.actor_critic.units)}")

@@ -27,6 +27,7 @@ import torch
 from gymnasium import spaces
 from tqdm.auto import trange
 
+from minidreamer import machine
 from minidreamer.replay import Replay
 from minidreamer.world_model import WorldModel, world_model_loss
 
@@ -101,20 +102,24 @@ def batch_to_torch(batch: dict[str, np.ndarray], device="cpu") -> dict[str, torc
 
 def train_world_model(model: WorldModel, optimizer: torch.optim.Optimizer, replay: Replay,
                       updates: int, batch_size: int, seq_len: int, seed: int = 0,
-                      progress: bool = True) -> list[dict[str, float]]:
+                      progress: bool = True,
+                      precision: str | None = None) -> list[dict[str, float]]:
     """``updates`` steps of Adam on the world-model loss; the metrics of each update.
 
+    ``precision``: ``machine.precision``'s name (None: ``$MINIDREAMER_PRECISION``, else auto).
     Stops with an error naming the update and the term if a loss becomes NaN or infinite.
 
     Introduced in: notebooks/02_rssm.ipynb
     """
     rng = np.random.default_rng(seed)
     device = next(model.parameters()).device
+    dtype = machine.precision(precision, device)
     history = []
     bar = trange(updates, desc="world model", disable=not progress, leave=False)
     for i in bar:
         batch = batch_to_torch(replay.sample(batch_size, seq_len, rng), device)
-        loss, metrics, _ = world_model_loss(model, **batch)
+        with machine.autocast(dtype, device):
+            loss, metrics, _ = world_model_loss(model, **batch)
         if not torch.isfinite(loss):
             bad = [k for k, v in metrics.items() if not torch.isfinite(v)]
             raise FloatingPointError(f"world-model loss is not finite at update {i}: {bad}")

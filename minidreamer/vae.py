@@ -98,14 +98,17 @@ class VAE(nn.Module):
         if x.dtype == torch.uint8:
             x = x.float() / 255.0
         h = self.encoder(x)  # (N, 8d*2*2)
-        return self.mu(h).reshape(*lead, -1), self.logvar(h).reshape(*lead, -1)
+        # NOTE(precision): mu and log sigma^2 in float32 (bf16 under autocast otherwise): the KL
+        # and the sample z are computed from them
+        return (self.mu(h).float().reshape(*lead, -1),
+                self.logvar(h).float().reshape(*lead, -1))
 
     def decode(self, z: torch.Tensor) -> torch.Tensor:
         """Mean frame in [0, 1] for each latent."""
         lead = z.shape[:-1]
         h = self.project(z.reshape(-1, z.shape[-1]))  # (N, Z) -> (N, 32d)
         x = self.decoder(h[:, :, None, None])  # (N, 32d, 1, 1) -> (N, C, 64, 64)
-        return x.reshape(*lead, *x.shape[1:])
+        return x.float().reshape(*lead, *x.shape[1:])  # float32: the squared error sums 12k pixels
 
 
 def sample_latent(mu: torch.Tensor, logvar: torch.Tensor,

@@ -31,6 +31,7 @@ import gymnasium
 import numpy as np
 import torch
 
+from minidreamer import machine
 from minidreamer.agent import config_diff
 from minidreamer.controller import ControllerConfig, evolve, input_size, to_discrete
 from minidreamer.dream import dream_returns, one_hot, play_real
@@ -182,10 +183,15 @@ def _checkpoint_config(path: str, config, what: str) -> dict | None:
 
 
 def _train(model, config, steps: int, batch_fn, loss_fn, path: str, desc: str,
-           progress: bool, clip: float | None = None) -> list[dict]:
-    """Adam for ``steps`` updates with checkpoint-and-resume; returns the loss history."""
+           progress: bool, clip: float | None = None, precision: str | None = None) -> list[dict]:
+    """Adam for ``steps`` updates with checkpoint-and-resume; returns the loss history.
+
+    ``precision``: ``machine.precision``'s name (None: ``$MINIDREAMER_PRECISION``, else auto);
+    bf16 runs the forward passes under autocast, the weights and Adam stay float32."""
     from tqdm.auto import trange
 
+    device = next(model.parameters()).device
+    dtype = machine.precision(precision, device)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
     history, done = [], 0
     saved = _checkpoint_config(path, config, desc)
@@ -206,7 +212,8 @@ def _train(model, config, steps: int, batch_fn, loss_fn, path: str, desc: str,
     try:
         for step in trange(done, steps, desc=desc, disable=not progress, initial=done,
                            total=steps):
-            terms = loss_fn(model, *batch_fn(step))
+            with machine.autocast(dtype, device):
+                terms = loss_fn(model, *batch_fn(step))
             if not torch.isfinite(terms.loss):
                 raise FloatingPointError(f"{desc}: loss is {terms.loss.item()} at update {step}; "
                                          f"the last good checkpoint is in {path}")
@@ -225,8 +232,10 @@ def _train(model, config, steps: int, batch_fn, loss_fn, path: str, desc: str,
 
 
 def train_vae(run: WorldModelsRun, out: str, data: dict, seed: int = 0,
-              progress: bool = True) -> tuple[VAE, list[dict]]:
+              progress: bool = True, precision: str | None = None) -> tuple[VAE, list[dict]]:
     """Stage 2: V on random frames, ``vae_epochs`` passes at ``vae.batch_size`` frames.
+
+    ``precision``: see ``machine.precision`` (None: ``$MINIDREAMER_PRECISION``, else auto).
 
     Introduced in: notebooks/01_world_models.ipynb
     """
@@ -241,7 +250,7 @@ def train_vae(run: WorldModelsRun, out: str, data: dict, seed: int = 0,
         return (obs[order[step * run.vae.batch_size:(step + 1) * run.vae.batch_size]],)
 
     history = _train(model, run.vae, steps, batch, vae_loss, os.path.join(out, "vae.pt"),
-                     "train V", progress)
+                     "train V", progress, precision=precision)
     return model.eval(), history
 
 
@@ -291,8 +300,10 @@ def sequence_batch(data: dict, latents: dict, config: MDNRNNConfig, g: torch.Gen
 
 
 def train_mdnrnn(run: WorldModelsRun, out: str, data: dict, latents: dict, seed: int = 0,
-                 progress: bool = True) -> tuple[MDNRNN, list[dict]]:
+                 progress: bool = True, precision: str | None = None) -> tuple[MDNRNN, list[dict]]:
     """Stage 4: M by teacher forcing on latent sequences.
+
+    ``precision``: see ``machine.precision`` (None: ``$MINIDREAMER_PRECISION``, else auto).
 
     Introduced in: notebooks/01_world_models.ipynb
     """
@@ -301,7 +312,8 @@ def train_mdnrnn(run: WorldModelsRun, out: str, data: dict, latents: dict, seed:
     g = torch.Generator().manual_seed(seed)
     history = _train(model, run.rnn, run.rnn_steps,
                      lambda step: sequence_batch(data, latents, run.rnn, g), mdnrnn_loss,
-                     os.path.join(out, "mdnrnn.pt"), "train M", progress, run.rnn.grad_clip)
+                     os.path.join(out, "mdnrnn.pt"), "train M", progress, run.rnn.grad_clip,
+                     precision)
     return model.eval(), history
 
 

@@ -3,6 +3,7 @@ import json
 import os
 
 import pytest
+import torch
 
 from minidreamer.__main__ import build_parser, main
 from minidreamer.run import read_metrics
@@ -95,3 +96,16 @@ def test_blackouts_command_trains_each_strategy_and_writes_its_table(tmp_path, c
     with pytest.raises(ValueError, match=r"RunConfig.steps must be >= 1, got 0"):
         main(["train", "--env", "minidreamer/Catch-v0", "--preset", "tiny", "--out", out,
               "--steps", "0"])
+
+
+def test_precision_flag_sets_every_loop_and_refuses_a_bad_name(monkeypatch, capsys):
+    from minidreamer import machine
+    from minidreamer.__main__ import main
+    monkeypatch.delenv(machine.PRECISION_VAR, raising=False)
+    with pytest.raises(ValueError, match=r"'half' \(--precision\) is not one of float32"):
+        main(["train", "--env", "minidreamer/Catch-v0", "--out", "x", "--precision", "half"])
+    monkeypatch.setenv(machine.PRECISION_VAR, "auto")  # monkeypatch restores it afterwards
+    with pytest.raises(ValueError, match="nope/Env-v0"):  # the flag is applied before the env
+        main(["train", "--env", "nope/Env-v0", "--out", "x", "--precision", "float32"])
+    assert os.environ[machine.PRECISION_VAR] == "float32"
+    assert machine.precision() == torch.float32
