@@ -62,6 +62,8 @@ def dream_returns(rnn: MDNRNN, config: ControllerConfig, params: np.ndarray, dre
 
     Introduced in: notebooks/01_world_models.ipynb
     """
+    # NOTE(precision): float32 whatever machine.precision says: M's cell state c is carried
+    # through up to 2100 steps here, and bf16 would round it at every one (not measured yet).
     g = torch.Generator().manual_seed(seed)
     P = len(params)
     theta = torch.as_tensor(params, dtype=torch.float32).repeat_interleave(dreams, 0)  # (N, I+1)

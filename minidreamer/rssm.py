@@ -235,7 +235,7 @@ class RSSM(nn.Module):
         post = State.stack(posts)  # (B, T, ...)
         # The prior p(z_t | h_t) reads h_t alone, so it is computed for all T steps at once after
         # the loop: the same numbers as obs_step's, one large product instead of T small ones
-        # (port sizes, B x T = 16 x 64: observe's forward 126 -> ms, see benchmarks/update.py).
+        # (benchmarks/update.py's port sizes, B x T = 16 x 64: observe's forward 126 -> 97 ms).
         dist = self._dist(self.prior_net(post.deter))  # (B, T, D) -> (B, T, S, V)
         return post, State(post.deter, dist.sample(), dist.logits)
 
