@@ -91,3 +91,13 @@ def test_critic_targets_and_slow_copy():
     assert torch.allclose(critic.value(feats), target, atol=0.3)
     assert torch.allclose(critic.value(feats, slow=True), target, atol=0.6)
     assert all(p.grad is None for p in critic.slow.parameters())
+
+
+def test_return_norm_percentiles_from_one_sort_equal_two_quantile_calls():
+    torch.manual_seed(0)
+    returns = torch.randn(64, 15) * 7
+    norm = ReturnNorm(decay=0.0)  # the range is then this batch's alone
+    norm.update(returns)
+    flat = returns.flatten()
+    expected = torch.quantile(flat, 0.95) - torch.quantile(flat, 0.05)
+    assert torch.allclose(norm.range, expected)

@@ -333,3 +333,22 @@ def test_free_bits_silence_gradients_below_one_nat():
     assert (loss_dyn == 1).all() and (loss_rep == 1).all()
     (loss_dyn + loss_rep).sum().backward()
     assert (prior.grad == 0).all() and (post.grad == 0).all()
+
+
+def test_sampling_with_given_probs_and_without_autograd_draws_the_same_one_hots():
+    from minidreamer.distributions import sample_straight_through
+    logits = torch.randn(64, 8, 5, requires_grad=True)
+    torch.manual_seed(3)
+    plain = sample_straight_through(logits)
+    torch.manual_seed(3)
+    given = sample_straight_through(logits, logits.softmax(-1))
+    with torch.no_grad():
+        torch.manual_seed(3)
+        free = sample_straight_through(logits)
+    assert torch.equal(plain, given) and torch.equal(plain.detach(), free)
+    assert not free.requires_grad and plain.requires_grad
+    ref = torch.nn.functional.one_hot(plain.detach().argmax(-1), 5).float()
+    assert torch.equal(free, ref)  # the scatter-built one-hot is F.one_hot's
+    dist = OneHotCategorical(logits.detach())
+    mode = dist.mode()
+    assert torch.equal(mode, torch.nn.functional.one_hot(dist.logits.argmax(-1), 5).float())
