@@ -240,9 +240,13 @@ class ActorCritic(nn.Module):
         start = start.map(lambda x: x.detach())
         H = self.config.imag_horizon
         if self.discrete:
-            with torch.no_grad():
-                return world_model.dynamics.imagine(start, self.policy, H)
+            with torch.no_grad():  # the dream's z are one-hot samples: the actor looks them up
+                return world_model.dynamics.imagine(start, self._lookup_policy, H)
         return world_model.dynamics.imagine(start, self.policy, H)
+
+    def _lookup_policy(self, state) -> torch.Tensor:
+        """``policy(state)`` for a one-hot z, read as lookups (``nn.FeatureLinear``)."""
+        return self.actor(one_hot_features(state.deter, state.stoch)).sample()
 
     def update(self, world_model, start, start_cont: torch.Tensor,
                dtype: torch.dtype = torch.float32) -> dict[str, torch.Tensor]:

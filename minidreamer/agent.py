@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import pickle
 
 import numpy as np
 import torch
@@ -210,7 +211,13 @@ def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = ())
     """
     if not os.path.exists(path):
         raise FileNotFoundError(f"no checkpoint at {path!r}")
-    data = torch.load(path, map_location=agent.device, weights_only=True)
+    try:
+        data = torch.load(path, map_location=agent.device, weights_only=True)
+    except (RuntimeError, EOFError, OSError, pickle.UnpicklingError) as e:
+        raise ValueError(f"checkpoint {path!r} cannot be read ({type(e).__name__}: "
+                         f"{str(e).splitlines()[0] if str(e) else 'empty'}); it is truncated or "
+                         f"corrupt. Delete it to start the run again, or restore it from a "
+                         f"copy") from None
     # a field added since the checkpoint was written takes its default, which is how it was made;
     # a field the code no longer has stays, and is named below as a difference
     defaults = config_dict(AgentConfig())

@@ -159,3 +159,20 @@ def test_evaluation_resets_the_state_on_reset_frames():
     # Catch of the default 10 rows: 9 steps an episode, then the step that returns the reset frame
     assert len(returns) == 30 and len(flags) >= 27
     assert flags[:, 0].nonzero()[0].tolist() == [0, 10, 20]
+
+
+def test_a_truncated_checkpoint_is_named_with_what_to_do(tmp_path):
+    agent, _, _ = catch_agent_and_replay()
+    path = str(tmp_path / "checkpoint.pt")
+    save_checkpoint(agent, path)
+    with open(path, "rb") as f:
+        data = f.read()
+    with open(path, "wb") as f:
+        f.write(data[: len(data) // 2])  # a copy cut short, as a full disk or a kill leaves it
+    with pytest.raises(ValueError, match=r"checkpoint .*checkpoint.pt' cannot be read .*truncated "
+                                         r"or corrupt\. Delete it to start the run again"):
+        load_checkpoint(agent, path)
+    with open(path, "wb") as f:
+        f.write(b"")
+    with pytest.raises(ValueError, match="cannot be read"):
+        load_checkpoint(agent, path)
