@@ -272,6 +272,11 @@ class ActorCritic(nn.Module):
         Shapes: as ``update``; returns two scalars and a dict of scalars.
         """
         c = self.config
+        z = start.stoch
+        if self.discrete and not (((z == 0) | (z == 1)).all() and (z.sum(-1) == 1).all()):
+            raise ValueError("ActorCritic.update reads the latent z as one-hot samples "
+                             "(nn.FeatureLinear), but the start states' stoch is not one-hot; "
+                             "pass posterior samples (world_model_loss's post)")
         states, actions = self.imagine(world_model, start)  # (N, H+1, ...), (N, H+1, A)
         # Each head reads all H+1 states and its output is sliced: a slice of `feat` itself is not
         # contiguous, and a Linear layer on it copied it first (a third slower at the port sizes).
@@ -280,11 +285,6 @@ class ActorCritic(nn.Module):
             # labels, computed without autograd; the critic's logits serve both its values here
             # and its loss below (one pass of the critic, not two). The dream's z are one-hot
             # samples, so the heads read them as lookups (nn.FeatureLinear): the same numbers.
-            z = start.stoch
-            if not (((z == 0) | (z == 1)).all() and (z.sum(-1) == 1).all()):
-                raise ValueError("ActorCritic.update reads the latent z as one-hot samples "
-                                 "(nn.FeatureLinear), but the start states' stoch is not one-hot; "
-                                 "pass posterior samples (world_model_loss's post)")
             feat = one_hot_features(states.deter, states.stoch, dtype)  # h (N, H+1, D), z's k
             with torch.no_grad():
                 reward = world_model.reward(feat)[:, 1:]  # (N, H): reward of reaching s_{t+1}
