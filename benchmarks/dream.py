@@ -5,7 +5,7 @@ Run: ``python benchmarks/dream.py [--preset small]`` (about a minute). Measured 
 * the real game alone: VizDoom Take Cover at 64x64, random actions;
 * the real game as the controller plays it: each frame through V, M advanced each step;
 * the batched dream: ``dream_returns`` with the preset's population x dreams in one LSTM batch,
-  random controllers, counting every dream step taken.
+  random controllers, counting every dream step taken; again under bf16 autocast.
 
 The networks are untrained (timing does not depend on the weights), except that the dream's done
 head is biased so dreams run long enough to time.
@@ -19,7 +19,7 @@ import time
 import numpy as np
 import torch
 
-from minidreamer import presets
+from minidreamer import machine, presets
 from minidreamer import worldmodels as W
 from minidreamer.controller import input_size
 from minidreamer.dream import LatentGameEnv, dream_returns
@@ -63,6 +63,13 @@ def main():
     start = time.perf_counter()
     steps = dream_returns(rnn, config, params, config.dreams, starts).sum()
     dream = steps / (time.perf_counter() - start)
+    # the same dreams under bf16 autocast, which the library does not use for them (dream.py's
+    # NOTE(precision)): how much it would buy, measured before deciding
+    with machine.autocast(torch.bfloat16, "cpu"):
+        dream_returns(rnn, config, params[:2], 2, starts)  # warm-up
+        start = time.perf_counter()
+        steps16 = dream_returns(rnn, config, params, config.dreams, starts).sum()
+        dream16 = steps16 / (time.perf_counter() - start)
 
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"torch {torch.__version__}, {torch.get_num_threads()} threads, preset {args.preset}")
@@ -71,6 +78,8 @@ def main():
     print(f"dream, {config.popsize} x {config.dreams} batched        {dream:10.0f} steps/s "
           f"({steps:.0f} steps)")
     print(f"dream / real game: {dream / raw:.0f}x (through V and M: {dream / seen:.0f}x)")
+    print(f"the dream under bf16 autocast   {dream16:10.0f} steps/s "
+          f"({dream16 / dream:.2f}x float32's; not used, see dream.py)")
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ Measured in one run on this machine:
   pass over the whole history);
 * **one world-model update** (loss, backward, Adam) at the `small` preset's encoder, decoder and
   heads on 32x32 frames, with the GRU core and with the transformer core sized to roughly the
-  same number of parameters, for segments of 16 and of 64 steps.
+  same number of parameters, for segments of 16 and of 64 steps, in float32 and in bf16.
 
 No timing is asserted anywhere; this prints what it measures.
 """
@@ -25,7 +25,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from minidreamer import presets
+from minidreamer import machine, presets
 from minidreamer.distributions import OneHotCategorical
 from minidreamer.rssm import RSSMConfig
 from minidreamer.train import batch_to_torch
@@ -76,11 +76,13 @@ def imagination(starts: int, horizon: int, M: int = 64):
     return count(dyn), seconds(cached, 2), seconds(recomputed, 1)
 
 
-def update_seconds(wm: WorldModel, data, updates: int) -> float:
+def update_seconds(wm: WorldModel, data, updates: int,
+                   dtype: torch.dtype = torch.float32) -> float:
     opt = torch.optim.Adam(wm.parameters(), 1e-4)
 
     def step():
-        loss, _, _ = world_model_loss(wm, **data)
+        with machine.autocast(dtype, "cpu"):
+            loss, _, _ = world_model_loss(wm, **data)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -120,9 +122,12 @@ def main():
               f"world model {count(wm) / 1e3:5.0f} k")
     for B, T in [(run.batch_size, run.seq_len), (16, 64)]:
         data = batch_to_torch(fake_batch(B, T, run.size, A, rng))
-        times = {name: update_seconds(wm, data, args.updates) for name, wm in cores.items()}
-        print(f"  batch {B}x{T}: " + ", ".join(f"{k} {v:.3f} s" for k, v in times.items())
-              + f"  (transformer / gru = {times['transformer'] / times['gru']:.2f})")
+        for dtype in (torch.float32, torch.bfloat16):
+            times = {name: update_seconds(wm, data, args.updates, dtype)
+                     for name, wm in cores.items()}
+            print(f"  batch {B}x{T}, {machine.dtype_name(dtype):8s}: "
+                  + ", ".join(f"{k} {v:.3f} s" for k, v in times.items())
+                  + f"  (transformer / gru = {times['transformer'] / times['gru']:.2f})")
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch.distributions import Categorical, kl_divergence
 
+from minidreamer import machine
 from minidreamer.distributions import symlog, twohot_loss
 from minidreamer.rssm import RSSMConfig, State
 from minidreamer.world_model import WorldModel, WorldModelConfig, world_model_loss
@@ -42,7 +43,11 @@ def reference_loss(model: WorldModel, obs, action, reward, is_first, is_terminal
                         for i, x in zip((init.deter, init.stoch, init.logits),
                                         (state.deter, state.stoch, state.logits))))
         prev = torch.where(first[:, None], torch.zeros_like(prev), prev)
-        prior = dyn.img_step(state, prev)
+        # the prior of this step: its logits are all the loss needs (no sample is drawn, so the
+        # random draws of the posterior below are the library's, in the same order)
+        deter = dyn.recur(state, prev)
+        prior_probs = 0.99 * dyn.prior_net(deter).view(-1, S, V).softmax(-1) + 0.01 / V
+        prior = State(deter, None, prior_probs.log())
         x = model.preprocess(obs[:, t:t + 1])[:, 0]
         embed = model.encoder(x)
         logits = dyn.post_net(torch.cat([prior.deter, embed], -1)).view(-1, S, V)
@@ -108,13 +113,21 @@ def main():
     opt = torch.optim.Adam(model.parameters(), WM.lr)
     lib_s = time_update(model, opt, world_model_loss, batch, args.updates)
     ref_s = time_update(model, opt, reference_loss, batch, args.updates)
+
+    def bf16_loss(model, **batch):  # the library's loss as the loops run it in bf16
+        with machine.autocast(torch.bfloat16, "cpu"):
+            return world_model_loss(model, **batch)
+
+    bf16_s = time_update(model, opt, bf16_loss, batch, args.updates)
     steps = B * T
     print(f"machine: {os.cpu_count()} CPU cores, torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads; batch {B}x{T} frames of {SIZE}x{SIZE}")
     print(f"{'':24s}{'s / update':>12s}{'replayed steps / s':>20s}")
     print(f"{'minidreamer':24s}{lib_s:12.3f}{steps / lib_s:20.0f}")
     print(f"{'plain reference loop':24s}{ref_s:12.3f}{steps / ref_s:20.0f}")
-    print(f"speed-up: {ref_s / lib_s:.2f}x")
+    print(f"{'minidreamer in bf16':24s}{bf16_s:12.3f}{steps / bf16_s:20.0f}")
+    print(f"speed-up: {ref_s / lib_s:.2f}x; bf16 / float32: {lib_s / bf16_s:.2f}x faster "
+          f"(machine.precision('auto') takes bf16 here only for larger models)")
 
 
 if __name__ == "__main__":

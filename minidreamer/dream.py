@@ -63,7 +63,8 @@ def dream_returns(rnn: MDNRNN, config: ControllerConfig, params: np.ndarray, dre
     Introduced in: notebooks/01_world_models.ipynb
     """
     # NOTE(precision): float32 whatever machine.precision says: M's cell state c is carried
-    # through up to 2100 steps here, and bf16 would round it at every one (not measured yet).
+    # through up to 2100 steps here, and bf16 would round it at every one; nor is it faster
+    # (benchmarks/dream.py, small: 120k vs 130k dream steps/s on a 2-core Xeon with AMX).
     g = torch.Generator().manual_seed(seed)
     P = len(params)
     theta = torch.as_tensor(params, dtype=torch.float32).repeat_interleave(dreams, 0)  # (N, I+1)
