@@ -60,10 +60,10 @@ def _block_seconds(dtype: torch.dtype, rows: int, width: int, reps: int = 8) -> 
     """Seconds of one forward and backward pass of ``Linear -> LayerNorm -> SiLU -> Linear`` on
     ``rows x width`` inputs, computed in ``dtype`` as the loops do (autocast for bf16); the
     best of ``reps``. The block every model here is made of, casts and all."""
-    torch.manual_seed(0)
-    block = torch.nn.Sequential(torch.nn.Linear(width, width), torch.nn.LayerNorm(width),
-                                torch.nn.SiLU(), torch.nn.Linear(width, width))
-    x = torch.randn(rows, width)
+    with torch.random.fork_rng(devices=[]):  # the probe must not move the caller's random draws
+        block = torch.nn.Sequential(torch.nn.Linear(width, width), torch.nn.LayerNorm(width),
+                                    torch.nn.SiLU(), torch.nn.Linear(width, width))
+        x = torch.randn(rows, width)
     best = float("inf")
     for i in range(reps + 1):  # the first call is a warm-up (kernels are picked and set up)
         t0 = time.perf_counter()

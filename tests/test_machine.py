@@ -112,3 +112,11 @@ def test_a_checkpoint_written_under_one_precision_loads_and_acts_under_the_other
     _, replay, _ = catch_agent_and_replay()
     metrics = agent32.train_step(replay.sample(4, 8, np.random.default_rng(1)))
     assert np.isfinite(metrics["loss"])
+
+
+def test_the_auto_probe_leaves_the_global_random_stream_alone():
+    torch.manual_seed(123)
+    expected = torch.rand(3)
+    torch.manual_seed(123)
+    machine.bf16_speedup("cpu", 37, 24)  # a size no other test probes, so it really runs
+    assert torch.equal(torch.rand(3), expected)
