@@ -19,8 +19,10 @@ def test_auto_resolves_to_a_valid_dtype_and_both_can_be_forced(monkeypatch):
     monkeypatch.delenv(machine.PRECISION_VAR, raising=False)
     auto = machine.precision()
     assert auto in (torch.float32, torch.bfloat16)
-    assert machine.precision("auto", "cpu") == (
-        torch.bfloat16 if machine.bf16_speedup("cpu") >= machine.AUTO_MIN_SPEEDUP
+    # the probe's answer is cached per size, so the same size gives the same choice (a second
+    # measurement on a loaded machine could land on the other side of the threshold)
+    assert machine.precision("auto", "cpu", 512, 512) == (
+        torch.bfloat16 if machine.bf16_speedup("cpu", 512, 512) >= machine.AUTO_MIN_SPEEDUP
         else torch.float32)
     assert machine.precision("float32") == torch.float32
     assert machine.precision("bfloat16") == torch.bfloat16
