@@ -20,7 +20,9 @@ import argparse
 import dataclasses
 import json
 import os
+import signal
 import sys
+import threading
 
 
 def add_preset(parser: argparse.ArgumentParser) -> None:
@@ -295,11 +297,22 @@ def _env_kwargs(pairs: list[str]) -> dict:
     return kwargs
 
 
+def sigterm_as_interrupt(signum, frame):
+    """SIGTERM (``kill``, ``timeout``, a cluster's preemption, a container stop) is handled as
+    Ctrl-C is: the training loops write their checkpoint and replay, then the command ends.
+
+    Introduced in: notebooks/03_dreamer.ipynb
+    """
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run ``train`` or ``eval``; bad input raises ValueError naming the value.
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
+    if threading.current_thread() is threading.main_thread():  # only it may set handlers
+        signal.signal(signal.SIGTERM, sigterm_as_interrupt)
     args = build_parser().parse_args(argv)
     if getattr(args, "precision", None) is not None:  # every loop reads it (machine.precision)
         from minidreamer.machine import PRECISION_VAR, check_precision

@@ -109,3 +109,29 @@ def test_precision_flag_sets_every_loop_and_refuses_a_bad_name(monkeypatch, caps
         main(["train", "--env", "nope/Env-v0", "--out", "x", "--precision", "float32"])
     assert os.environ[machine.PRECISION_VAR] == "float32"
     assert machine.precision() == torch.float32
+
+
+def test_sigterm_checkpoints_like_ctrl_c(tmp_path):
+    """`kill` / `timeout` / a preemption: the run writes its checkpoint and replay, then ends."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    out = tmp_path / "run"
+    env = {**os.environ, "MINIDREAMER_PRESET": "tiny"}
+    proc = subprocess.Popen([sys.executable, "-m", "minidreamer", "train", "--env",
+                             "minidreamer/Catch-v0", "--steps", "1000000", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.time() + 120
+    while not (out / "metrics.csv").exists() and time.time() < deadline:  # training has begun
+        time.sleep(0.2)
+    assert (out / "metrics.csv").exists(), proc.communicate()[1][-2000:]
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 0, stderr[-2000:]
+    assert "interrupted at env step" in stdout
+    step = int(stdout.split("interrupted at env step ")[1].split(":")[0])
+    saved = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert saved["step"] == step > 0
+    assert (out / "replay.npz").exists()
+    assert json.loads(stdout.strip().splitlines()[-1])["interrupted"] is True
