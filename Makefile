@@ -21,8 +21,9 @@ $(STAMP): environment.txt pyproject.toml
 
 setup: $(STAMP)
 
+# As root (a container) jupyter refuses to start without --allow-root; it is passed only then.
 lab: $(STAMP)
-	$(VENV)/bin/jupyter lab notebooks/
+	$(VENV)/bin/jupyter lab notebooks/ $$([ "$$(id -u)" = 0 ] && echo --allow-root)
 
 # Unit tests, then every notebook executed under the tiny preset (nbval compares only the cells
 # marked NBVAL_CHECK_OUTPUT).

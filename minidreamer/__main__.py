@@ -1,12 +1,13 @@
 """The command line: ``train``, ``eval`` (Dreamer), ``worldmodels`` (the 2018 pipeline),
-``blackouts`` (notebook 04's blank-inputs experiment) and ``ablations`` (notebook 05's Pacman
-study).
+``blackouts`` (notebook 04's blank-inputs experiment), ``ablations`` (notebook 05's Pacman
+study) and ``suite`` (the default agent on envs nobody tuned it for).
 
     python -m minidreamer train --env minidreamer/Catch-v0 --preset small --out runs/catch
     python -m minidreamer eval --checkpoint runs/catch/checkpoint.pt --episodes 100
     python -m minidreamer worldmodels --preset small --out runs/wm --temperatures 1.0 1.15
     python -m minidreamer blackouts --preset small --out runs/blackouts --steps 12000
     python -m minidreamer ablations --env ALE/MsPacman-v5 --preset small --out runs/ablations
+    python -m minidreamer suite --preset small --out runs/suite --table data/suite_small.csv
 
 ``train`` resumes when ``--out`` already holds a checkpoint of the same config; ``worldmodels``
 skips every stage whose artefact is already in ``--out``.
@@ -47,12 +48,15 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     train = sub.add_parser("train", help="train a Dreamer agent (resumes from --out)")
     train.add_argument("--env", required=True, help="env id, e.g. minidreamer/Catch-v0, "
-                       "minidreamer/Road-v0, ALE/MsPacman-v5")
+                       "ALE/MsPacman-v5, CartPole-v1, any registered gymnasium id, or "
+                       "module:EnvName-v0 (importing module registers it)")
     add_preset(train)
     train.add_argument("--steps", type=int, default=None, help="env steps in total "
                        "(default: the preset's)")
     train.add_argument("--out", required=True, help="run folder: checkpoint.pt, replay.npz, "
                        "metrics.csv, config.json")
+    train.add_argument("--size", type=int, default=None, help="frame side, a power of two "
+                       "(default: the preset's; for other envs the nearest to their frames)")
     train.add_argument("--seed", type=int, default=0, help="seed of envs, replay and torch")
     train.add_argument("--device", default=None, help="cpu or cuda (default: cuda if present)")
     train.add_argument("--dynamics", choices=("gru", "transformer"), default=None,
@@ -124,7 +128,32 @@ def build_parser() -> argparse.ArgumentParser:
     ab.add_argument("--episodes", type=int, default=None, help="episodes scored per variant "
                     "(default: the preset's ablation_episodes)")
     ab.add_argument("--table", default=None, help="CSV of the results (default: OUT/table.csv)")
+    su = sub.add_parser("suite", help="the default agent on every env of the suite at each "
+                        "seed: one CSV row per env and seed (data/suite_small.csv)")
+    add_preset(su)
+    su.add_argument("--out", required=True, help="folder of the runs (resumed when present)")
+    su.add_argument("--envs", nargs="+", default=None, help="env ids of minidreamer.suite.SUITE "
+                    "(default: all)")
+    su.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="(default: 0 1 2)")
+    su.add_argument("--table", default=None, help="CSV of the results; rows already there are "
+                    "kept (default: OUT/suite.csv)")
     return parser
+
+
+def suite(args) -> dict:
+    """``python -m minidreamer suite``: train and score every env and seed, a row for each.
+
+    Introduced in: notebooks/03_dreamer.ipynb
+    """
+    from minidreamer import presets
+    from minidreamer.suite import SUITE, run_suite, summarise
+
+    name = presets.load_preset(args.preset).name
+    envs, table = args.envs or list(SUITE), args.table or os.path.join(args.out, "suite.csv")
+    command = (f"python -m minidreamer suite --preset {name} --out {args.out} --table {table} "
+               f"--envs {' '.join(envs)} --seeds {' '.join(map(str, args.seeds))}")
+    rows = run_suite(envs, args.seeds, name, args.out, table, command)
+    return {"table": table, "rows": len(rows), "summary": summarise(rows)}
 
 
 REPLAY_CHOICES = ("uniform", "episode-starts", "with-eval")  # RunConfig.replay, with dashes
@@ -317,20 +346,26 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "precision", None) is not None:  # every loop reads it (machine.precision)
         from minidreamer.machine import PRECISION_VAR, check_precision
         os.environ[PRECISION_VAR] = check_precision(args.precision, " (--precision)")
-    if args.command in ("worldmodels", "blackouts", "ablations"):
-        command = {"worldmodels": worldmodels, "blackouts": blackouts, "ablations": ablations}
+    if args.command in ("worldmodels", "blackouts", "ablations", "suite"):
+        command = {"worldmodels": worldmodels, "blackouts": blackouts, "ablations": ablations,
+                   "suite": suite}
         print(json.dumps(command[args.command](args)))
         return 0
-    from minidreamer.run import evaluate, load_run, setup_run, train_agent, write_run_config
+    from minidreamer.folder import load_run, setup_run, write_run_config
+    from minidreamer.run import evaluate, train_agent
 
     from minidreamer.envs import parse_blackout
 
     if args.command == "train":
+        from minidreamer.games import SIZES
+        if args.size is not None and args.size not in SIZES:
+            raise ValueError(f"--size {args.size}: use a power of two in {SIZES}")
         core = {"dynamics": args.dynamics, "memory_length": args.memory_length,
                 "blackout": args.blackout_strategy, "decoder": False if args.no_decoder else None}
         fields = {"env_kwargs": _env_kwargs(args.env_arg),
                   "blackout": parse_blackout(args.blackout),
-                  "replay": args.replay.replace("-", "_")}
+                  "replay": args.replay.replace("-", "_"),
+                  **({} if args.size is None else {"size": args.size})}
         preset, agent, run = setup_run(args.env, args.preset, args.device, args.seed, args.steps,
                                     core, fields)
         write_run_config(args.out, preset.name, run, core)

@@ -194,7 +194,8 @@ def save_checkpoint(agent: Dreamer, path: str, **extra) -> None:
     data = {"config": config_dict(agent.config), "world_model": agent.world_model.state_dict(),
             "actor_critic": ac.state_dict(), "wm_opt": agent.wm_opt.state_dict(),
             "actor_opt": ac.actor_opt.state_dict(), "critic_opt": ac.critic_opt.state_dict(),
-            "action_space": repr(agent.action_space), **extra}
+            "action_space": repr(agent.action_space),
+            "obs_shape": list(agent.world_model.obs_shape), **extra}
     tmp = f"{path}.tmp"
     torch.save(data, tmp)
     os.replace(tmp, path)
@@ -227,9 +228,12 @@ def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = ())
              if d.split(":")[0] not in may_differ]
     if repr(agent.action_space) != data["action_space"]:
         diffs.append(f"action_space: {data['action_space']} -> {agent.action_space!r}")
+    shape = list(agent.world_model.obs_shape)  # checkpoints before #20 do not store it
+    if data.get("obs_shape", shape) != shape:
+        diffs.append(f"observation shape: {tuple(data['obs_shape'])} -> {tuple(shape)}")
     if diffs:
-        raise ValueError(f"checkpoint {path!r} was made with another config; differing fields:\n  "
-                         + "\n  ".join(diffs))
+        raise ValueError(f"checkpoint {path!r} was made with another config or another env's "
+                         f"spaces (saved -> this agent); differing fields:\n  " + "\n  ".join(diffs))
     ac = agent.actor_critic
     agent.world_model.load_state_dict(data["world_model"])
     ac.load_state_dict(data["actor_critic"])
@@ -238,5 +242,5 @@ def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = ())
     ac.critic_opt.load_state_dict(data["critic_opt"])
     agent.reset_state()
     known = {"config", "world_model", "actor_critic", "wm_opt", "actor_opt", "critic_opt",
-             "action_space"}
+             "action_space", "obs_shape"}
     return {k: v for k, v in data.items() if k not in known}

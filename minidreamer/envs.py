@@ -31,6 +31,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from minidreamer.adapt import make_gymnasium
 from minidreamer.games import SIZES, check_size
 
 GAMES = {"minidreamer/Catch-v0": "CatchEnv", "minidreamer/Dodge-v0": "DodgeEnv",
@@ -305,22 +306,32 @@ def _make_vizdoom(env_id: str, size: int, action_repeat: int | None, grey: bool,
     return ChannelsFirst(env)
 
 
-def make_env(env_id: str, size: int = 64, action_repeat: int | None = None, grey: bool = True,
-             **kwargs) -> gymnasium.Env:
-    """Make any environment of this library with ``uint8 (C, size, size)`` observations.
+def make_env(env_id: str, size: int | None = None, action_repeat: int | None = None,
+             grey: bool | None = None, **kwargs) -> gymnasium.Env:
+    """Make any environment for the agent: ``uint8 (C, size, size)`` frames or float vectors.
 
-    ``action_repeat`` defaults to each family's convention: 1 for the tiny games and VizDoom, 4 for
-    Atari. ``grey`` gives C = 1 (the tiny games are always grey), else C = 3. Extra keyword
-    arguments go to ``gymnasium.make`` (e.g. ``height=20`` for Catch).
+    The tiny games, ``ALE/<Game>-v5`` and ``Vizdoom<Task>-v1`` have their own preprocessing
+    (``size`` 64 unless given, grey unless ``grey=False``; the tiny games are always grey). Any
+    other id goes through ``adapt.make_gymnasium``: gymnasium's wrappers, listed in one table
+    there (frames resized to ``size`` or the nearest allowed side, the env's own channels unless
+    ``grey=True``, Box actions rescaled to [-1, 1]). ``action_repeat`` defaults to each family's
+    convention: 4 for Atari, else 1. Extra keyword arguments go to ``gymnasium.make`` (e.g.
+    ``height=20`` for Catch).
 
-    Shapes: observations ``(C, size, size)`` uint8.
+    Shapes: observations ``(C, size, size)`` uint8, or ``(n,)`` float32 for vector envs.
 
     Introduced in: notebooks/00_start_here.ipynb
     """
-    try:
-        check_size(size)
-    except ValueError:
-        raise ValueError(f"make_env(size={size!r}): pass a power of two in {SIZES}, e.g. size=64")
+    family = env_id in GAMES or env_id.startswith(("ALE/", "Vizdoom"))
+    if size is not None or family:
+        try:
+            check_size(64 if size is None else size)
+        except ValueError:
+            raise ValueError(f"make_env(size={size!r}): pass a power of two in {SIZES}, "
+                             "e.g. size=64")
+    if not family:
+        return make_gymnasium(env_id, size, action_repeat, grey, **kwargs)
+    size, grey = 64 if size is None else size, True if grey is None else grey
     if env_id in GAMES:
         env = gymnasium.make(env_id, size=size, **kwargs)
         if action_repeat is not None and action_repeat > 1:
@@ -328,11 +339,7 @@ def make_env(env_id: str, size: int = 64, action_repeat: int | None = None, grey
         return env
     if env_id.startswith("ALE/"):
         return make_atari(env_id, size, action_repeat, grey, **kwargs)
-    if env_id.startswith("Vizdoom"):
-        return _make_vizdoom(env_id, size, action_repeat, grey, **kwargs)
-    raise ValueError(f"unknown env_id {env_id!r}; use one of {sorted(GAMES)}, "
-                     "'ALE/<Game>-v5' (e.g. 'ALE/MsPacman-v5') or 'Vizdoom<Task>-v1' "
-                     "(e.g. 'VizdoomTakeCover-v1')")
+    return _make_vizdoom(env_id, size, action_repeat, grey, **kwargs)
 
 
 def random_returns(env_id: str, episodes: int, seed: int = 0, progress: bool = True,

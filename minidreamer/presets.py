@@ -92,9 +92,10 @@ class Preset:
     pacman: PacmanRun  # notebook 05
 
     def dreamer_for(self, env_id: str) -> tuple[AgentConfig, RunConfig]:
-        """The agent and run configs for ``env_id``: its own entry, else its family's."""
+        """The agent and run configs for ``env_id``: its own entry, else its family's, else the
+        default ``"*"`` (any gymnasium env)."""
         family = env_id.split("/")[0] + "/*"
-        entry = self.dreamer.get(env_id) or self.dreamer.get(family)
+        entry = self.dreamer.get(env_id) or self.dreamer.get(family) or self.dreamer.get("*")
         if entry is None:
             raise ValueError(f"preset {self.name!r} has no Dreamer settings for {env_id!r}; "
                              f"it has: {', '.join(self.dreamer)}")
@@ -126,7 +127,9 @@ def tiny() -> Preset:
     # The tiny games' agent sees its pixels as small's Catch agent does (black at 0, flat decoder)
     catch_agent = dataclasses.replace(agent, world_model=dataclasses.replace(
         agent.world_model, pixel_offset=0.0, decoder_zero_init=True))
-    dreamer = {"minidreamer/*": DreamerRun(catch_agent, run), "ALE/*": DreamerRun(
+    default = dataclasses.replace(run, size=None, steps=60, prefill=20, eval_every=60)
+    dreamer = {"*": DreamerRun(catch_agent, default),
+               "minidreamer/*": DreamerRun(catch_agent, run), "ALE/*": DreamerRun(
         agent, dataclasses.replace(run, size=64, steps=40, prefill=20, eval_every=40,
                                    eval_episodes=1, replay_capacity=1000))}
     worldmodels = WorldModelsRun(
@@ -194,8 +197,20 @@ def small() -> Preset:
                                                decoder_zero_init=True),
         actor_critic=dataclasses.replace(agent.actor_critic, imag_horizon=10, entropy=3e-3))
     catch_dreamer = dataclasses.replace(catch, steps=6000, eval_every=500)
-    dreamer = {"minidreamer/*": DreamerRun(catch_agent, catch_dreamer), "minidreamer/Road-v0":
-               DreamerRun(agent, road), "ALE/*": DreamerRun(agent, atari)}
+    # The default agent (#20): notebook 03's Catch agent, for every env the preset does not
+    # name, with one set of hyperparameters (the suite of data/suite_small.csv: vector, Box-action
+    # and MiniGrid envs, the tiny games). The entries below set budgets only, except ALE's: the
+    # shipped MsPacman agents and notebook 05's ablations were trained with the calibration's
+    # agent (centred pixels, lr 1e-3, entropy 3e-4), whose checkpoints carry that config.
+    # Frames at the env's nearest allowed side (size None: MiniGrid's 40 -> 32, a 64 x 64 env at
+    # 64); evaluations every 2000 steps of 5 episodes (a CartPole episode is up to 500 steps).
+    default = dataclasses.replace(catch, size=None, steps=20_000, eval_every=2000,
+                                  eval_episodes=5, checkpoint_every=5000,
+                                  replay_capacity=100_000)
+    dreamer = {"*": DreamerRun(catch_agent, default),
+               "minidreamer/*": DreamerRun(catch_agent, catch_dreamer),
+               "minidreamer/Road-v0": DreamerRun(catch_agent, road),
+               "ALE/*": DreamerRun(agent, atari)}
     # World Models on 2 cores (notebook 01): 4% of the paper's rollouts, V at half width for 2
     # epochs (not 10), M at half the paper's units on each episode's first 500 steps, CMA-ES at
     # half the paper's population for a few dozen generations (not ~1500). Then one round of the
@@ -251,7 +266,8 @@ def paper() -> Preset:
     run = RunConfig(size=64, num_envs=1, steps=100_000, prefill=1024, train_ratio=512,
                     batch_size=16, seq_len=64, replay_capacity=1_000_000, eval_every=10_000,
                     eval_episodes=10, checkpoint_every=10_000)
-    dreamer = {"minidreamer/*": DreamerRun(AgentConfig(), dataclasses.replace(run, size=64)),
+    dreamer = {"*": DreamerRun(AgentConfig(), dataclasses.replace(run, size=None)),
+               "minidreamer/*": DreamerRun(AgentConfig(), dataclasses.replace(run, size=64)),
                "ALE/*": DreamerRun(AgentConfig(), run)}
     # [WM] Doom: 10,000 rollouts, z = 64, LSTM 512 with 5 Gaussians, CMA-ES 64 x 16 at tau 1.25.
     worldmodels = WorldModelsRun(VAEConfig(), MDNRNNConfig(), ControllerConfig(generations=300))

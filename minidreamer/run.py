@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import json
 import os
 import time
 
@@ -32,10 +31,9 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from minidreamer import machine
 from minidreamer.agent import Dreamer, load_checkpoint, save_checkpoint
-from minidreamer.envs import (Blackout, FixedBlackout, GrowingBlackout, RandomBlackout,
-                              blackout_spec, make_env, parse_blackout)
+from minidreamer.envs import Blackout, FixedBlackout, GrowingBlackout, RandomBlackout, make_env
+from minidreamer.games import SIZES
 from minidreamer.replay import Replay, ReplayConfig
 from minidreamer.train import encode_action
 
@@ -51,7 +49,7 @@ class RunConfig:
     """
 
     env_id: str = "minidreamer/Catch-v0"
-    size: int = 32  # observation side (power of two)
+    size: int | None = 32  # frame side (a power of two); None: the env's nearest (adapt.py)
     num_envs: int = 4  # envs collecting side by side
     steps: int = 20_000  # env steps in total, all envs together
     prefill: int = 1000  # random env steps before the agent acts and trains
@@ -78,6 +76,9 @@ class RunConfig:
                      "eval_episodes", "final_eval_episodes", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"RunConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.size is not None and self.size not in SIZES:
+            raise ValueError(f"RunConfig.size must be None or a power of two in {SIZES}, got "
+                             f"{self.size!r}")
         if self.train_ratio <= 0 or self.prefill < 0:
             raise ValueError(f"RunConfig: need train_ratio > 0 and prefill >= 0, got "
                              f"{self.train_ratio}, {self.prefill}")
@@ -338,62 +339,3 @@ def read_metrics(out_dir: str) -> dict[str, np.ndarray]:
     with open(_paths(out_dir)[2]) as f:
         rows = list(csv.DictReader(f))
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
-
-
-def setup_run(env_id: str, preset_name: str | None, device: str | None = None, seed: int = 0,
-              steps: int | None = None, core: dict | None = None,
-              run_fields: dict | None = None):
-    """A fresh agent and the run config of a preset for ``env_id``, with the CLI's overrides.
-
-    ``core``: ``decoder``, ``dynamics``, and transformer fields (``memory_length``,
-    ``blackout``); None keeps the preset's. ``run_fields``: RunConfig fields. Returns
-    ``(preset, agent, run)``.
-
-    Introduced in: notebooks/05_pacman.ipynb
-    """
-    from minidreamer import presets  # presets imports this module
-
-    preset = presets.load_preset(preset_name)
-    agent_config, run = preset.dreamer_for(env_id)
-    run = dataclasses.replace(run, **{"env_id": env_id, "seed": seed,
-                                      "steps": run.steps if steps is None else steps,
-                                      **(run_fields or {})})
-    core = {k: v for k, v in (core or {}).items() if v is not None}
-    world_model = {k: core.pop(k) for k in ("decoder", "dynamics") if k in core}
-    agent_config = dataclasses.replace(
-        agent_config, world_model=dataclasses.replace(agent_config.world_model, **world_model),
-        transformer=dataclasses.replace(agent_config.transformer, **core))
-    env = make_env(env_id, size=run.size, **run.kwargs_of(0))
-    torch.manual_seed(seed)
-    agent = Dreamer(agent_config, env.observation_space, env.action_space)
-    return preset, agent.to(torch.device(device) if device else machine.device()), run
-
-
-def write_run_config(out_dir: str, preset_name: str, run: RunConfig, core: dict) -> None:
-    """``config.json`` beside a run's checkpoint: what ``load_run`` needs to rebuild it.
-
-    Introduced in: notebooks/05_pacman.ipynb
-    """
-    os.makedirs(out_dir, exist_ok=True)
-    saved = {**dataclasses.asdict(run), "blackout": blackout_spec(run.blackout)}
-    with open(os.path.join(out_dir, "config.json"), "w") as f:
-        json.dump({"preset": preset_name, "run": saved, "core": core}, f, indent=1)
-
-
-def load_run(checkpoint: str, device: str | None = None) -> tuple[Dreamer, RunConfig, dict]:
-    """The agent of a CLI run (``checkpoint.pt`` with its ``config.json`` beside it), its run
-    config, and the checkpoint's extra entries (``step``, ``updates``, ``seconds``).
-
-    Introduced in: notebooks/05_pacman.ipynb
-    """
-    config_path = os.path.join(os.path.dirname(checkpoint), "config.json")
-    for path in (checkpoint, config_path):
-        if not os.path.exists(path):
-            raise FileNotFoundError(f"no {os.path.basename(path)} at {path!r} (a run folder "
-                                    f"of `python -m minidreamer train` holds both)")
-    with open(config_path) as f:
-        saved = json.load(f)
-    fields = {**saved["run"], "blackout": parse_blackout(saved["run"].get("blackout", "none"))}
-    _, agent, run = setup_run(saved["run"]["env_id"], saved["preset"], device,
-                              core=saved.get("core"), run_fields=fields)
-    return agent, run, load_checkpoint(agent, checkpoint)

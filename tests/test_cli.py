@@ -30,7 +30,7 @@ def test_train_then_eval_under_tiny(tmp_path, capsys):
 def test_bad_input_is_named(tmp_path, capsys):
     with pytest.raises(ValueError, match="unknown preset 'huge'"):
         main(["train", "--env", "minidreamer/Catch-v0", "--preset", "huge", "--out", str(tmp_path)])
-    with pytest.raises(ValueError, match="no Dreamer settings for 'Nope-v0'"):
+    with pytest.raises(ValueError, match="gymnasium cannot make 'Nope-v0'"):
         main(["train", "--env", "Nope-v0", "--preset", "tiny", "--out", str(tmp_path)])
     assert main(["eval", "--checkpoint", str(tmp_path / "missing.pt")]) == 2
     assert "no checkpoint" in capsys.readouterr().err

@@ -132,7 +132,8 @@ def test_make_env_tiny_games_and_action_repeat():
 @pytest.mark.parametrize("env_id, size, match", [
     ("minidreamer/Catch-v0", 48, "size=48"),
     ("ALE/MsPacman-v5", 84, "size=84"),
-    ("CartPole-v1", 64, "CartPole-v1"),
+    ("CartPole-v1", 48, "size=48"),
+    ("Nope-v0", 64, "gymnasium cannot make 'Nope-v0'"),
     ("minidreamer/Nope-v0", 64, "minidreamer/Nope-v0"),
     ("ALE/NoSuchGame-v5", 64, "ALE/NoSuchGame-v5"),
     ("VizdoomNoSuch-v1", 64, "VizdoomNoSuch-v1"),

@@ -13,7 +13,8 @@ from minidreamer import __main__ as cli
 from minidreamer import pacman, presets
 from minidreamer.agent import Dreamer, load_checkpoint, save_checkpoint
 from minidreamer.envs import make_env
-from minidreamer.run import REPLAY_MODES, RunConfig, evaluate, load_run, make_replay
+from minidreamer.folder import load_run
+from minidreamer.run import REPLAY_MODES, RunConfig, evaluate, make_replay
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "data" / "mspacman_small"
