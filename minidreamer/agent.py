@@ -233,7 +233,8 @@ def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = ())
         diffs.append(f"observation shape: {tuple(data['obs_shape'])} -> {tuple(shape)}")
     if diffs:
         raise ValueError(f"checkpoint {path!r} was made with another config or another env's "
-                         f"spaces (saved -> this agent); differing fields:\n  " + "\n  ".join(diffs))
+                         f"spaces (saved -> this agent); differing fields:\n  "
+                         + "\n  ".join(diffs))
     ac = agent.actor_critic
     agent.world_model.load_state_dict(data["world_model"])
     ac.load_state_dict(data["actor_critic"])

@@ -24,6 +24,8 @@ from __future__ import annotations
 import csv
 import dataclasses
 import os
+import signal
+import threading
 import time
 
 import gymnasium
@@ -234,10 +236,28 @@ def _paths(out_dir: str) -> tuple[str, str, str]:
     return tuple(os.path.join(out_dir, f) for f in ("checkpoint.pt", "replay.npz", "metrics.csv"))
 
 
+def sigterm_as_ctrl_c():
+    """From now on SIGTERM (``kill``, ``timeout``, a preemption, a kernel shut down) raises
+    KeyboardInterrupt, as Ctrl-C does, where no handler is set yet (the CLI sets its own) and in
+    the main thread (the only one that may set one). Returns the handler to put back after, or
+    None where it set none.
+
+    Introduced in: notebooks/03_dreamer.ipynb
+    """
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL):
+        return None
+    return signal.signal(signal.SIGTERM, interrupt)
+
+
 def train_agent(agent: Dreamer, run: RunConfig, out_dir: str, progress: bool = True) -> dict:
     """Train ``agent`` on ``run.env_id`` until ``run.steps`` env steps, resuming from ``out_dir``.
 
-    Returns a summary: env steps and updates done, wall time, whether it was interrupted.
+    Returns a summary: env steps and updates done, wall time, whether it was interrupted (by
+    Ctrl-C, the notebook's stop button, or SIGTERM: ``sigterm_as_ctrl_c``).
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
@@ -267,6 +287,7 @@ def train_agent(agent: Dreamer, run: RunConfig, out_dir: str, progress: bool = T
         replay.save(replay_path)
 
     bar = tqdm(total=run.steps, initial=step, desc="env steps", disable=not progress)
+    held = sigterm_as_ctrl_c()
     try:
         while step < run.steps:
             random, observed = step < run.prefill, observed_flags(run, info, n)
@@ -311,6 +332,8 @@ def train_agent(agent: Dreamer, run: RunConfig, out_dir: str, progress: bool = T
     finally:
         bar.close()
         envs.close()
+        if held is not None:
+            signal.signal(signal.SIGTERM, held)
     checkpoint()
     return {"steps": step, "updates": updates, "seconds": before + time.perf_counter() - start,
             "interrupted": interrupted}

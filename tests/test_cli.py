@@ -135,3 +135,35 @@ def test_sigterm_checkpoints_like_ctrl_c(tmp_path):
     assert saved["step"] == step > 0
     assert (out / "replay.npz").exists()
     assert json.loads(stdout.strip().splitlines()[-1])["interrupted"] is True
+
+
+def test_sigterm_in_train_agent_itself_checkpoints_and_restores_the_handler(tmp_path):
+    """A notebook or a user's script (no CLI): train_agent handles SIGTERM as Ctrl-C, then puts
+    the default handler back."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    out = tmp_path / "lib"
+    code = ("import dataclasses, signal\n"
+            "from minidreamer.folder import setup_run\n"
+            "from minidreamer.run import train_agent\n"
+            "_, agent, run = setup_run('minidreamer/Catch-v0', 'tiny')\n"
+            "run = dataclasses.replace(run, steps=10**6, eval_every=100, checkpoint_every=10**6)\n"
+            f"s = train_agent(agent, run, {str(out)!r}, progress=False)\n"
+            "print('summary', s['interrupted'], s['steps'])\n"
+            "print('handler', signal.getsignal(signal.SIGTERM) is signal.SIG_DFL)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (out / "metrics.csv").exists() and time.time() < deadline:
+        time.sleep(0.2)
+    assert (out / "metrics.csv").exists(), proc.communicate()[1][-2000:]
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 0, stderr[-2000:]
+    lines = dict(line.split(" ", 1) for line in stdout.splitlines() if " " in line)
+    interrupted, step = lines["summary"].split()
+    assert interrupted == "True" and int(step) > 0
+    assert torch.load(out / "checkpoint.pt", weights_only=True)["step"] == int(step)
+    assert lines["handler"] == "True"
