@@ -181,35 +181,35 @@ def small() -> Preset:
                                eval_every=2000, eval_episodes=10, checkpoint_every=4000)
     atari = dataclasses.replace(catch, size=64, steps=100_000, prefill=5000, eval_every=10_000,
                                 eval_episodes=3, checkpoint_every=10_000, replay_capacity=100_000)
-    # Notebook 03's Catch agent departs from the calibration four times, each probed on Catch
-    # (2 cores, one seed unless said): world-model lr 3e-3, not 1e-3 (on random play the image
-    # loss fell below 2.5, the decoder drawing the ball, after 625 and 700 updates over two
-    # seeds, vs more than 800 at 1e-3); horizon 10, not 15 (an episode is 9 steps, so a longer
-    # dream runs past its end; the actor-critic update 0.149 -> 0.105 s); entropy 3e-3 as in
-    # notebook 04 (100 sampled episodes after 8000 env steps: +0.84, vs +0.62 and +0.56 over
-    # two seeds at 3e-4, the actor's entropy stuck at the floor for ~1500 steps); and black
-    # pixels at 0 with a decoder that starts flat (WorldModel explains why; the ball drawn after
-    # 225 / 275 updates instead of 625 / 700, and the agent at +0.96 / +0.92 over 100 sampled
-    # episodes after 6000 env steps, 2.5 min, seeds 0 / 1). The other envs keep [DV3]'s pixels
-    # until their notebooks are re-run with them.
-    catch_agent = dataclasses.replace(
+    # The default agent (#20), one set of hyperparameters for every env but Atari's: notebook
+    # 03's Catch agent, which departs from the calibration three times, each probed on Catch (2
+    # cores, one seed unless said): world-model lr 3e-3, not 1e-3 (on random play the image loss
+    # fell below 2.5, the decoder drawing the ball, after 625 and 700 updates over two seeds, vs
+    # more than 800 at 1e-3); entropy 3e-3 as in notebook 04 (100 sampled episodes after 8000
+    # env steps: +0.84, vs +0.62 and +0.56 over two seeds at 3e-4, the actor's entropy stuck at
+    # the floor for ~1500 steps); and black pixels at 0 with a decoder that starts flat
+    # (WorldModel explains why; the ball drawn after 225 / 275 updates instead of 625 / 700).
+    # Catch's fourth departure, horizon 10 (its episodes are 9 steps), is not general: on
+    # Pendulum (seed 0, 20k env steps) the 10-step agent was at -726 after 4000 steps and -211
+    # after 9000, the 15-step one at -443 and -123; so the default keeps [DV3]'s 15.
+    default_agent = dataclasses.replace(
         agent, world_model=dataclasses.replace(agent.world_model, lr=3e-3, pixel_offset=0.0,
                                                decoder_zero_init=True),
-        actor_critic=dataclasses.replace(agent.actor_critic, imag_horizon=10, entropy=3e-3))
+        actor_critic=dataclasses.replace(agent.actor_critic, entropy=3e-3))
     catch_dreamer = dataclasses.replace(catch, steps=6000, eval_every=500)
-    # The default agent (#20): notebook 03's Catch agent, for every env the preset does not
-    # name, with one set of hyperparameters (the suite of data/suite_small.csv: vector, Box-action
-    # and MiniGrid envs, the tiny games). The entries below set budgets only, except ALE's: the
-    # shipped MsPacman agents and notebook 05's ablations were trained with the calibration's
-    # agent (centred pixels, lr 1e-3, entropy 3e-4), whose checkpoints carry that config.
+    # The default agent serves every env the preset does not name (the suite of
+    # data/suite_small.csv: vector, Box-action and MiniGrid envs, the tiny games). The entries
+    # below set budgets only, except ALE's: the shipped MsPacman agents and notebook 05's
+    # ablations were trained with the calibration's agent (centred pixels, lr 1e-3, entropy
+    # 3e-4), whose checkpoints carry that config.
     # Frames at the env's nearest allowed side (size None: MiniGrid's 40 -> 32, a 64 x 64 env at
     # 64); evaluations every 2000 steps of 5 episodes (a CartPole episode is up to 500 steps).
     default = dataclasses.replace(catch, size=None, steps=20_000, eval_every=2000,
                                   eval_episodes=5, checkpoint_every=5000,
                                   replay_capacity=100_000)
-    dreamer = {"*": DreamerRun(catch_agent, default),
-               "minidreamer/*": DreamerRun(catch_agent, catch_dreamer),
-               "minidreamer/Road-v0": DreamerRun(catch_agent, road),
+    dreamer = {"*": DreamerRun(default_agent, default),
+               "minidreamer/*": DreamerRun(default_agent, catch_dreamer),
+               "minidreamer/Road-v0": DreamerRun(default_agent, road),
                "ALE/*": DreamerRun(agent, atari)}
     # World Models on 2 cores (notebook 01): 4% of the paper's rollouts, V at half width for 2
     # epochs (not 10), M at half the paper's units on each episode's first 500 steps, CMA-ES at
