@@ -351,6 +351,7 @@ def main(argv: list[str] | None = None) -> int:
                    "suite": suite}
         print(json.dumps(command[args.command](args)))
         return 0
+    from minidreamer.agent import load_checkpoint
     from minidreamer.folder import load_run, setup_run, write_run_config
     from minidreamer.run import evaluate, train_agent
 
@@ -368,6 +369,9 @@ def main(argv: list[str] | None = None) -> int:
                   **({} if args.size is None else {"size": args.size})}
         preset, agent, run = setup_run(args.env, args.preset, args.device, args.seed, args.steps,
                                     core, fields)
+        checkpoint = os.path.join(args.out, "checkpoint.pt")
+        if os.path.exists(checkpoint):  # another env's or config's run: refused before
+            load_checkpoint(agent, checkpoint)  # its config.json is overwritten
         write_run_config(args.out, preset.name, run, core)
         summary = train_agent(agent, run, args.out)
         print(json.dumps(summary))

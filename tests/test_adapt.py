@@ -222,3 +222,12 @@ def test_configs_flow_one_way():
             elif isinstance(node, ast.Import):
                 found |= {a.name.split(".")[-1] for a in node.names}
         assert not found & above, f"{name}.py imports {found & above}"
+
+
+def test_training_another_env_into_a_run_folder_loses_nothing(tmp_path):
+    out = str(tmp_path / "run")
+    assert main(["train", "--env", "minidreamer/Catch-v0", "--preset", "tiny", "--out", out]) == 0
+    before = {f: (tmp_path / "run" / f).read_bytes() for f in ("config.json", "checkpoint.pt")}
+    with pytest.raises(ValueError, match="(?s)another env.s spaces.*observation shape"):
+        main(["train", "--env", "CartPole-v1", "--preset", "tiny", "--out", out])
+    assert {f: (tmp_path / "run" / f).read_bytes() for f in before} == before
