@@ -143,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
 def suite(args) -> dict:
     """``python -m minidreamer suite``: train and score every env and seed, a row for each.
 
-    Introduced in: notebooks/03_dreamer.ipynb
+    Introduced in: notebooks/06_your_env.ipynb
     """
     from minidreamer import presets
     from minidreamer.suite import SUITE, run_suite, summarise

@@ -34,7 +34,7 @@ not ``uint8``, not 1 or 3 channels, actions that are neither ``Discrete`` from 0
 ``Box``. The time limit is the env's registered ``max_episode_steps`` (pass
 ``max_episode_steps=...`` to set one: an env without any can run an evaluation forever).
 
-Introduced in: notebooks/03_dreamer.ipynb
+Introduced in: notebooks/06_your_env.ipynb
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ from minidreamer.games import SIZES
 def nearest_size(side: int) -> int:
     """The allowed frame side (``games.SIZES``) nearest to ``side``; the larger one on a tie.
 
-    Introduced in: notebooks/03_dreamer.ipynb
+    Introduced in: notebooks/06_your_env.ipynb
     """
     return min(SIZES, key=lambda s: (abs(s - side), -s))
 
@@ -57,7 +57,7 @@ def nearest_size(side: int) -> int:
 def gymnasium_make(env_id: str, **kwargs) -> gymnasium.Env:
     """``gymnasium.make(env_id, **kwargs)``, its failure passed on as a ValueError naming the id.
 
-    Introduced in: notebooks/03_dreamer.ipynb
+    Introduced in: notebooks/06_your_env.ipynb
     """
     try:
         return gymnasium.make(env_id, **kwargs)
@@ -71,7 +71,7 @@ def gymnasium_make(env_id: str, **kwargs) -> gymnasium.Env:
 def adapt_frames(env: gymnasium.Env, size: int | None, grey: bool | None) -> gymnasium.Env:
     """Frames of any side and channel layout -> ``uint8 (C, size, size)`` (the table above).
 
-    Introduced in: notebooks/03_dreamer.ipynb
+    Introduced in: notebooks/06_your_env.ipynb
     """
     from minidreamer.envs import ChannelsFirst  # envs imports this module
 
@@ -110,7 +110,7 @@ def adapt_observations(env: gymnasium.Env, size: int | None,
                        grey: bool | None) -> gymnasium.Env:
     """Frames through ``adapt_frames``, vectors to ``float32``; anything else refused.
 
-    Introduced in: notebooks/03_dreamer.ipynb
+    Introduced in: notebooks/06_your_env.ipynb
     """
     space, name = env.observation_space, env.spec.id if env.spec else type(env).__name__
     if isinstance(space, spaces.Dict) and "image" in space.spaces:
@@ -135,7 +135,7 @@ def adapt_observations(env: gymnasium.Env, size: int | None,
 def adapt_actions(env: gymnasium.Env) -> gymnasium.Env:
     """``Discrete(n)`` as it is; a bounded 1-d ``Box`` rescaled to [-1, 1]; else refused.
 
-    Introduced in: notebooks/03_dreamer.ipynb
+    Introduced in: notebooks/06_your_env.ipynb
     """
     space, name = env.action_space, env.spec.id if env.spec else type(env).__name__
     if isinstance(space, spaces.Discrete):
@@ -163,7 +163,7 @@ def make_gymnasium(env_id: str, size: int | None = None, action_repeat: int | No
 
     Shapes: observations ``uint8 (C, size, size)`` or ``float32 (n,)``.
 
-    Introduced in: notebooks/03_dreamer.ipynb
+    Introduced in: notebooks/06_your_env.ipynb
     """
     env = adapt_actions(adapt_observations(gymnasium_make(env_id, **kwargs), size, grey))
     if action_repeat is not None and action_repeat > 1:

@@ -1,13 +1,16 @@
 """Environments: one ``make_env`` for the tiny games, Atari and VizDoom; the ``Blackout`` wrapper.
 
-Every environment made here returns ``uint8`` observations of shape ``(C, size, size)``, channels
-first (C = 1 grey or 3 RGB), so the same encoder and replay buffer serve all of them:
+Every environment made here returns ``uint8`` frames of shape ``(C, size, size)``, channels first
+(C = 1 grey or 3 RGB), or ``float32`` vectors, so the same encoders and replay serve all of them:
 
 - ``minidreamer/Catch-v0``, ``minidreamer/Dodge-v0``, ``minidreamer/Road-v0``: the numpy games of
   ``minidreamer.games``, registered when this module is imported (notebooks 00, 02, 03, 04).
 - ``VizdoomTakeCover-v1``: the World Models experiment [WM] (notebook 01).
 - ``ALE/<Game>-v5``: Atari with sticky actions [ALE], action repeat 4, 64x64 as in [DV3]
   (notebook 05: Pacman and MsPacman).
+- any other gymnasium id, ``"module:EnvName-v0"`` included: adapted by ``adapt.make_gymnasium``
+  with gymnasium's wrappers (frames to ``(C, size, size)``, vectors as ``float32 (n,)``, Box
+  actions to [-1, 1]; notebook 06).
 
 ``Blackout`` blanks observations for stretches of frames, the sensor failures of [DwT], on a fixed,
 random or growing schedule, and tells the agent in ``info["observed"]`` which frames were real

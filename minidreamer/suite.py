@@ -10,7 +10,7 @@ the way a user brings an env with a wrapper of its own (the CLI names it
 References:
     [MG] Chevalier-Boisvert et al., "Minigrid & Miniworld", 2023, arXiv:2306.13831.
 
-Introduced in: notebooks/03_dreamer.ipynb
+Introduced in: notebooks/06_your_env.ipynb
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ def pixel_minigrid(env_id: str = "MiniGrid-DoorKey-5x5-v0", tile_size: int = 8,
     MiniGrid's observations are a ``Dict`` of a symbolic partial view, a direction and a
     mission; its ``RGBImgObsWrapper`` draws the whole grid and ``ImgObsWrapper`` keeps the frame.
 
-    Introduced in: notebooks/03_dreamer.ipynb
+    Introduced in: notebooks/06_your_env.ipynb
     """
     try:
         import minigrid  # noqa: F401  (registers the MiniGrid-* ids)
@@ -66,7 +66,7 @@ def suite_row(env_id: str, seed: int, preset_name: str | None, out_dir: str,
     successes). Scores are over ``final_eval_episodes`` episodes, on evaluation seeds that are
     not the training seed.
 
-    Introduced in: notebooks/03_dreamer.ipynb
+    Introduced in: notebooks/06_your_env.ipynb
     """
     from minidreamer.folder import setup_run, write_run_config
     from minidreamer.run import evaluate, train_agent
@@ -91,7 +91,7 @@ def suite_row(env_id: str, seed: int, preset_name: str | None, out_dir: str,
 def write_rows(path: str, rows: list[dict], command: str) -> None:
     """The table, its first line the command that made it (rewritten after every row).
 
-    Introduced in: notebooks/03_dreamer.ipynb
+    Introduced in: notebooks/06_your_env.ipynb
     """
     os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
     tmp = f"{path}.tmp"
@@ -110,7 +110,7 @@ def run_suite(envs: list[str], seeds: list[int], preset_name: str | None, out_di
     Rows of an env that ``table`` already holds for the same seed are kept, not retrained, so
     an interrupted suite goes on where it stopped.
 
-    Introduced in: notebooks/03_dreamer.ipynb
+    Introduced in: notebooks/06_your_env.ipynb
     """
     unknown = [e for e in envs if e not in SUITE]
     if unknown:
@@ -140,7 +140,7 @@ def run_suite(envs: list[str], seeds: list[int], preset_name: str | None, out_di
 def summarise(rows: list[dict]) -> dict[str, dict]:
     """Per env: seeds, and the mean, min and max over seeds of each seed's sampled mean.
 
-    Introduced in: notebooks/03_dreamer.ipynb
+    Introduced in: notebooks/06_your_env.ipynb
     """
     out = {}
     for env_id in dict.fromkeys(r["env"] for r in rows):
