@@ -126,7 +126,7 @@ def tiny() -> Preset:
                     checkpoint_every=120)
     # The tiny games' agent sees its pixels as small's Catch agent does (black at 0, flat decoder)
     catch_agent = dataclasses.replace(agent, world_model=dataclasses.replace(
-        agent.world_model, pixel_offset=0.0, decoder_zero_init=True))
+        agent.world_model, pixel_offset=0.0, decoder_zero_init=True, vector_scale=True))
     default = dataclasses.replace(run, size=None, steps=60, prefill=20, eval_every=60)
     dreamer = {"*": DreamerRun(catch_agent, default),
                "minidreamer/*": DreamerRun(catch_agent, run), "ALE/*": DreamerRun(
@@ -191,10 +191,11 @@ def small() -> Preset:
     # (WorldModel explains why; the ball drawn after 225 / 275 updates instead of 625 / 700).
     # Catch's fourth departure, horizon 10 (its episodes are 9 steps), is not general: on
     # Pendulum (seed 0, 20k env steps) the 10-step agent was at -726 after 4000 steps and -211
-    # after 9000, the 15-step one at -443 and -123; so the default keeps [DV3]'s 15.
+    # after 9000, the 15-step one at -443 and -123; so the default keeps [DV3]'s 15. A fourth
+    # departure for vector observations, vector_scale (WorldModel's reconstruction_error).
     default_agent = dataclasses.replace(
         agent, world_model=dataclasses.replace(agent.world_model, lr=3e-3, pixel_offset=0.0,
-                                               decoder_zero_init=True),
+                                               decoder_zero_init=True, vector_scale=True),
         actor_critic=dataclasses.replace(agent.actor_critic, entropy=3e-3))
     catch_dreamer = dataclasses.replace(catch, steps=6000, eval_every=500)
     # The default agent serves every env the preset does not name (the suite of

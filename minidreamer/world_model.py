@@ -64,6 +64,10 @@ class WorldModelConfig:
     # image decoder's last layer at zero weights (its first image is flat): see ``WorldModel``.
     pixel_offset: float = 0.5
     decoder_zero_init: bool = False
+    # Vectors: each coordinate's squared error divided by its variance in the batch (see
+    # ``reconstruction_error``); [DV3] False, the plain symlog squared error. The default agent
+    # sets it.
+    vector_scale: bool = False
     dynamics: str = "gru"  # the core: "gru" (RSSM, [DV3]) or "transformer" ([DwT], notebook 04)
 
     def __post_init__(self):
@@ -175,10 +179,9 @@ def world_model_loss(model: WorldModel, obs, action, reward, is_first, is_termin
     # [DV3] L_image = -ln N(x; x_hat, 1) = 1/2 sum (x - x_hat)^2 + const, summed over pixels.
     # With decoder=False the decoder reads detached features: it still learns, as a probe that
     # shows what the latent holds, but no pixel gradient reaches the encoder or the dynamics.
-    dims = tuple(range(2, x.dim()))
     recon = model.decode(feat if c.decoder else feat.detach())
     seen = evidence_weights(model, observed, is_first)  # (B, T): 0 on blank frames, see below
-    terms["loss_image"] = weighted_mean(0.5 * (recon - x).pow(2).sum(dims), seen)
+    terms["loss_image"] = weighted_mean(reconstruction_error(model, recon, x), seen)
     # [DV3 Eq. 9] reward: cross-entropy of the two-hot of symlog(r) under the predicted bins
     terms["loss_reward"] = twohot_loss(model.reward_head(feat), symlog(reward), model.bins).mean()
     # continue: Bernoulli with target 1 - is_terminal
@@ -191,6 +194,30 @@ def world_model_loss(model: WorldModel, obs, action, reward, is_first, is_termin
     loss_pred = terms["loss_image"] + terms["loss_reward"] + terms["loss_cont"]
     loss = c.beta_pred * loss_pred + c.beta_dyn * terms["loss_dyn"] + c.beta_rep * terms["loss_rep"]
     return loss, {**terms, "loss": loss}, post
+
+
+def reconstruction_error(model: WorldModel, recon: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """[DV3] -ln N(x; x_hat, 1) + const = 1/2 sum (x - x_hat)^2 over pixels or coordinates.
+
+    With ``vector_scale`` (vectors only) each coordinate's squared error is divided by the
+    variance of that coordinate in the batch, at least 0.01 (a standard deviation of 0.1 symlog
+    units): a Gaussian whose spread is the data's, not 1. NOTE: a departure from [DV3], for
+    CartPole's coordinates, whose spread (the pole's angle: 0.08) is far below 1. Under the unit
+    Gaussian the decoder's error there cost almost nothing: after 20k env steps the angle was
+    reconstructed to 0.044 (R^2 0.7), the continue head could not tell a falling pole from a
+    balanced one (p(cont) 0.97-0.98 everywhere, so no dream looked further than ~40 steps), and
+    the agent stayed at 139 of 500. The same agent on the coordinates times 10 reached 500 after
+    10k env steps (seed 0).
+
+    Shapes: ``(B, T, *obs_shape)`` twice -> ``(B, T)``.
+
+    Introduced in: notebooks/02_rssm.ipynb
+    """
+    dims = tuple(range(2, x.dim()))
+    error = (recon - x).pow(2)
+    if model.config.vector_scale and not model.image:
+        error = error / x.detach().flatten(0, 1).var(0, correction=0).clamp(min=0.01)  # (n,)
+    return 0.5 * error.sum(dims)
 
 
 def evidence_weights(model: WorldModel, observed, is_first: torch.Tensor) -> torch.Tensor | None:

@@ -161,3 +161,26 @@ def test_decoder_zero_init_starts_from_a_flat_image():
 def test_pixel_offset_outside_0_1_is_refused():
     with pytest.raises(ValueError, match="pixel_offset must be in"):
         WorldModelConfig(pixel_offset=-0.5)
+
+
+def test_vector_scale_divides_each_coordinates_error_by_its_batch_variance():
+    from minidreamer.world_model import reconstruction_error
+
+    torch.manual_seed(0)
+    rssm = RSSMConfig(deter_size=16, stoch_vars=2, stoch_classes=4, hidden=16)
+    x = torch.randn(4, 6, 3) * torch.tensor([0.05, 1.0, 0.0])  # a small, a unit, a constant one
+    recon = x + 0.1
+    plain, scaled = (WorldModel(WorldModelConfig(mlp_units=16, mlp_layers=1, num_bins=31,
+                                                 vector_scale=v), (3,), 2, rssm)
+                     for v in (False, True))
+    assert torch.allclose(reconstruction_error(plain, recon, x), torch.full((4, 6), 0.015))
+    var = x.flatten(0, 1).var(0, correction=0).clamp(min=0.01)  # the constant's floor: 0.01
+    expected = 0.5 * (0.01 / var).sum()
+    assert var[0] == pytest.approx(0.01) and var[1] > 0.5  # 0.05^2 is under the floor
+    assert torch.allclose(reconstruction_error(scaled, recon, x), expected.expand(4, 6))
+    # frames are never scaled
+    image = WorldModel(WorldModelConfig(cnn_depth=4, mlp_units=16, mlp_layers=1, num_bins=31,
+                                        vector_scale=True), (1, 16, 16), 2, rssm)
+    frames = torch.rand(2, 3, 1, 16, 16)
+    assert torch.allclose(reconstruction_error(image, frames + 0.1, frames),
+                          torch.full((2, 3), 0.5 * 0.01 * 256))
