@@ -141,19 +141,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def suite(args) -> dict:
-    """``python -m minidreamer suite``: train and score every env and seed, a row for each.
+    """``python -m minidreamer suite``: ``suite.from_args``.
 
     Introduced in: notebooks/06_your_env.ipynb
     """
-    from minidreamer import presets
-    from minidreamer.suite import SUITE, run_suite, summarise
-
-    name = presets.load_preset(args.preset).name
-    envs, table = args.envs or list(SUITE), args.table or os.path.join(args.out, "suite.csv")
-    command = (f"python -m minidreamer suite --preset {name} --out {args.out} --table {table} "
-               f"--envs {' '.join(envs)} --seeds {' '.join(map(str, args.seeds))}")
-    rows = run_suite(envs, args.seeds, name, args.out, table, command)
-    return {"table": table, "rows": len(rows), "summary": summarise(rows)}
+    from minidreamer.suite import from_args
+    return from_args(args)
 
 
 REPLAY_CHOICES = ("uniform", "episode-starts", "with-eval")  # RunConfig.replay, with dashes
@@ -396,3 +389,7 @@ if __name__ == "__main__":
     except (ValueError, FileNotFoundError) as e:  # bad input: a message, not a traceback
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
+    except KeyboardInterrupt as e:  # Ctrl-C or SIGTERM between runs of suite / blackouts / ...
+        print(f"interrupted{f': {e}' if str(e) else ''}; what finished is saved, the same "
+              f"command goes on from there", file=sys.stderr)
+        sys.exit(130)

@@ -148,3 +148,18 @@ def summarise(rows: list[dict]) -> dict[str, dict]:
         out[env_id] = {"seeds": len(means), "mean": float(means.mean()),
                        "min": float(means.min()), "max": float(means.max())}
     return out
+
+
+def from_args(args) -> dict:
+    """``python -m minidreamer suite``: every env and seed of ``args``, the table, a summary.
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
+    from minidreamer import presets
+
+    name = presets.load_preset(args.preset).name
+    envs, table = args.envs or list(SUITE), args.table or os.path.join(args.out, "suite.csv")
+    command = (f"python -m minidreamer suite --preset {name} --out {args.out} --table {table} "
+               f"--envs {' '.join(envs)} --seeds {' '.join(map(str, args.seeds))}")
+    rows = run_suite(envs, args.seeds, name, args.out, table, command)
+    return {"table": table, "rows": len(rows), "summary": summarise(rows)}

@@ -167,3 +167,26 @@ def test_sigterm_in_train_agent_itself_checkpoints_and_restores_the_handler(tmp_
     assert interrupted == "True" and int(step) > 0
     assert torch.load(out / "checkpoint.pt", weights_only=True)["step"] == int(step)
     assert lines["handler"] == "True"
+
+
+def test_suite_command_writes_one_row_per_env_and_seed_and_keeps_them(tmp_path, capsys):
+    from minidreamer.suite import COLUMNS
+
+    out, table = str(tmp_path / "suite"), str(tmp_path / "suite.csv")
+    argv = ["suite", "--preset", "tiny", "--out", out, "--table", table, "--seeds", "0", "1",
+            "--envs", "CartPole-v1", "minidreamer/Catch-v0"]
+    assert main(argv) == 0
+    with open(table) as f:
+        assert f.readline().startswith("# python -m minidreamer suite --preset tiny")
+        rows = list(csv.DictReader(f))
+    assert [(r["env"], r["seed"]) for r in rows] == [("CartPole-v1", "0"), ("CartPole-v1", "1"),
+                                                     ("minidreamer/Catch-v0", "0"),
+                                                     ("minidreamer/Catch-v0", "1")]
+    assert list(rows[0]) == list(COLUMNS) and all(r["episodes"] == "4" for r in rows)
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["summary"]
+    assert summary["CartPole-v1"]["seeds"] == 2
+    before = open(table).read()
+    assert main(argv) == 0  # the rows are there: nothing is trained again
+    assert open(table).read().splitlines()[1:] == before.splitlines()[1:]
+    with pytest.raises(ValueError, match="not in the suite"):
+        main(["suite", "--preset", "tiny", "--out", out, "--envs", "Nope-v0"])
