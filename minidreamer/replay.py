@@ -200,8 +200,11 @@ class Replay:
         Introduced in: notebooks/00_start_here.ipynb
         """
         tmp = f"{path}.tmp"
+        # the filled prefix of each stream only (a ring buffer fills from 0): a run's first
+        # checkpoint of 64x64 RGB frames is 20k steps, not the 100k steps of zeros of its capacity
+        n = int(self.filled.max()) if len(self.filled) else 0
         with open(tmp, "wb") as f:
-            fields = {f"data_{k}": v for k, v in self.data.items()}
+            fields = {f"data_{k}": v[:, :n] for k, v in self.data.items()}
             np.savez(f, head=self.head, filled=self.filled, streams=self.streams,
                      capacity=self.config.capacity, **fields)
         os.replace(tmp, path)
@@ -218,5 +221,10 @@ class Replay:
                 raise ValueError(f"{path} holds a replay with (streams, capacity, streams incl. "
                                  f"eval) = {saved}; this one has {mine}")
             self.head, self.filled = f["head"].copy(), f["filled"].copy()
-            self.data = {k[5:]: f[k].copy() for k in f.files if k.startswith("data_")}
+            self.data = {}
+            for key in (k for k in f.files if k.startswith("data_")):
+                saved = f[key]  # (streams, filled prefix, ...); files before #20: all of it
+                self.data[key[5:]] = np.zeros((saved.shape[0], self.stream_capacity,
+                                               *saved.shape[2:]), saved.dtype)
+                self.data[key[5:]][:, :saved.shape[1]] = saved
         self._version += 1

@@ -108,3 +108,26 @@ def test_save_and_load_round_trip(tmp_path):
     assert all(np.array_equal(a[k], b[k]) for k in a)
     with pytest.raises(ValueError, match="streams, capacity"):
         Replay(ReplayConfig(capacity=60), streams=2).load(path)
+
+
+def test_save_writes_the_filled_steps_only_and_loads_old_full_files(tmp_path):
+    r = Replay(ReplayConfig(capacity=2000), streams=2)
+    r.add(obs=np.full((2, 1, 32, 32), 7, np.uint8), is_first=np.ones(2, bool))
+    for _ in range(9):
+        r.add(obs=np.full((2, 1, 32, 32), 9, np.uint8), is_first=np.zeros(2, bool))
+    path = str(tmp_path / "replay.npz")
+    r.save(path)
+    with np.load(path) as f:
+        assert f["data_obs"].shape == (2, 10, 1, 32, 32)  # not the 1000 slots of each stream
+    back = Replay(ReplayConfig(capacity=2000), streams=2)
+    back.load(path)
+    assert back.data["obs"].shape == r.data["obs"].shape and len(back) == len(r) == 20
+    assert np.array_equal(back.data["obs"], r.data["obs"])
+    back.add(obs=np.full((2, 1, 32, 32), 5, np.uint8), is_first=np.zeros(2, bool))  # room left
+    assert back.data["obs"][:, 10].max() == 5
+    # a file of the earlier format held every slot; it loads the same way
+    fields = {f"data_{k}": v for k, v in r.data.items()}
+    np.savez(path, head=r.head, filled=r.filled, streams=r.streams, capacity=2000, **fields)
+    old = Replay(ReplayConfig(capacity=2000), streams=2)
+    old.load(path)
+    assert np.array_equal(old.data["obs"], r.data["obs"])
