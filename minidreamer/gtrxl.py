@@ -132,22 +132,29 @@ class GatedLayer(nn.Module):
 
         y = MHA(LN(x));  x = g_1(x, relu(y));  y = FF(LN(x));  x = g_2(x, relu(y))
 
+    or, with ``gated=False``, the plain pre-LN layer [STORM, GPT-2]: x = x + MHA(LN(x)), then
+    x = x + FF(LN(x)).
+
     Introduced in: notebooks/04_transformer.ipynb
     """
 
     def __init__(self, width: int, heads: int, inner: int, dropout: float, gate_bias: float,
-                 buckets: int):
+                 buckets: int, gated: bool = True):
         super().__init__()
-        E = width
+        E, self.gated = width, gated
         self.attn_norm, self.attn = nn.LayerNorm(E), CausalSelfAttention(E, heads, buckets)
-        self.attn_gate = GRUGate(E, gate_bias)
-        self.ff_norm, self.ff_gate = nn.LayerNorm(E), GRUGate(E, gate_bias)
+        self.ff_norm = nn.LayerNorm(E)
+        if gated:
+            self.attn_gate, self.ff_gate = GRUGate(E, gate_bias), GRUGate(E, gate_bias)
         self.ff = nn.Sequential(nn.Linear(E, inner), nn.ReLU(), nn.Linear(inner, E))
         self.drop = nn.Dropout(dropout)
 
     def forward(self, x, past_keys, past_values, buckets, allowed):
         """Shapes as ``CausalSelfAttention.forward``."""
         y, keys, values = self.attn(self.attn_norm(x), past_keys, past_values, buckets, allowed)
+        if not self.gated:
+            x = x + self.drop(y)
+            return x + self.drop(self.ff(self.ff_norm(x))), keys, values
         x = self.attn_gate(x, self.drop(F.relu(y)))
         x = self.ff_gate(x, self.drop(F.relu(self.ff(self.ff_norm(x)))))
         return x, keys, values

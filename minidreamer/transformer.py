@@ -81,6 +81,7 @@ class TransformerConfig:
     dropout: float = 0.1  # on every sub-layer's output; [DwT] 0.1
     memory_length: int = 40  # M, tokens each query sees, itself included; [DwT] 40 (and 1)
     gate_bias: float = 2.0  # b_g of the GRU-type gate; [GTrXL] 2: near identity at the start
+    gated: bool = True  # GTrXL's gates; False: plain pre-LN residual sums as [STORM]
     position_buckets: int = 32  # distance buckets of the attention bias; [T5] 32
     position_max_distance: int = 128  # distances beyond it share the last bucket; [T5] 128
     stoch_vars: int = 32  # S, as in RSSMConfig; [DV3] 32
@@ -176,7 +177,8 @@ class TransformerDynamics(nn.Module):
         stoch, E = c.stoch_vars * c.stoch_classes, c.deter_size
         self.token_in = nn.Sequential(nn.Linear(stoch + action_size, E), nn.LayerNorm(E))
         self.layers = nn.ModuleList(
-            GatedLayer(E, c.heads, c.inner, c.dropout, c.gate_bias, c.position_buckets)
+            GatedLayer(E, c.heads, c.inner, c.dropout, c.gate_bias, c.position_buckets,
+                       c.gated)
             for _ in range(c.layers))
         self.out_norm = nn.LayerNorm(E)
         self.prior_net = MLP(E, stoch, c.hidden, 1)  # p(z_t | h_t)

@@ -95,8 +95,9 @@ def test_episodes_do_not_see_each_other():
     assert torch.allclose(out[:, 4:], base[:, 4:]) and not torch.allclose(out[:, 3], base[:, 3])
 
 
-def test_stepwise_filtering_with_the_cache_equals_the_parallel_pass(no_noise):
-    dyn = make(memory_length=4)
+@pytest.mark.parametrize("gated", [True, False])
+def test_stepwise_filtering_with_the_cache_equals_the_parallel_pass(no_noise, gated):
+    dyn = make(memory_length=4, gated=gated)
     embed, action = torch.randn(B, T, E), torch.randn(B, T, A)
     is_first = torch.zeros(B, T, dtype=torch.bool)
     is_first[:, 0], is_first[0, 5] = True, True
@@ -112,8 +113,9 @@ def test_stepwise_filtering_with_the_cache_equals_the_parallel_pass(no_noise):
         assert torch.allclose(step_prior.logits, prior.logits[:, t], atol=1e-5), t
 
 
-def test_cached_imagination_equals_recomputing_the_context(no_noise):
-    dyn = make(memory_length=4)
+@pytest.mark.parametrize("gated", [True, False])
+def test_cached_imagination_equals_recomputing_the_context(no_noise, gated):
+    dyn = make(memory_length=4, gated=gated)
     embed, action = torch.randn(B, T, E), torch.randn(B, T, A)
     is_first = torch.zeros(B, T, dtype=torch.bool)
     post, _ = dyn.observe(embed, action, is_first)
@@ -124,6 +126,27 @@ def test_cached_imagination_equals_recomputing_the_context(no_noise):
     acts = torch.cat([action[:, :-1], actions], 1)  # step T-1 is followed by the first dream act
     again = dyn.sequence(stoch, stoch, acts, torch.zeros(B, T + 5, dtype=torch.bool))
     assert torch.allclose(again.deter[:, T - 1:], states.deter, atol=1e-5)
+
+
+def test_dreams_from_every_replayed_step_see_that_steps_context(no_noise):
+    # Dreamer.train_step flattens the posteriors of (B, T) replayed steps into B*T start states;
+    # each must carry the cache of its own step (an episode boundary included), so a dream
+    # from step t equals the sequence re-run from scratch up to t, then the dream.
+    dyn = make(memory_length=4)
+    embed, action = torch.randn(B, T, E), torch.randn(B, T, A)
+    is_first = torch.zeros(B, T, dtype=torch.bool)
+    is_first[:, 0], is_first[1, 3] = True, True
+    post, _ = dyn.observe(embed, action, is_first)
+    starts = post.map(lambda x: x.flatten(0, 1))  # (B, T, ...) -> (B*T, ...), as train_step
+    plan = iter(torch.randn(4, B * T, A))
+    states, actions = dyn.imagine(starts, lambda s: next(plan), 3)
+    for b, t in [(0, 2), (0, 6), (1, 3), (1, 4), (1, 8)]:
+        n = b * T + t
+        stoch = torch.cat([post.stoch[b, :t + 1], states.stoch[n, 1:]])[None]  # (1, t+4, S, V)
+        acts = torch.cat([action[b, :t], actions[n]])[None]
+        first = torch.cat([is_first[b, :t + 1], torch.zeros(3, dtype=torch.bool)])[None]
+        again = dyn.sequence(stoch, stoch, acts, first)
+        assert torch.allclose(again.deter[0, t:], states.deter[n], atol=1e-5), (b, t)
 
 
 def test_gate_and_layer_start_near_the_identity():
