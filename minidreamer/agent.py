@@ -55,6 +55,20 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space):
     action_size(action_space)  # raises for anything but Discrete or a 1-d Box
 
 
+def world_model_groups(model: WorldModel) -> list[dict]:
+    """The world model's Adam parameter groups: one, or two when the dynamics core has a
+    learning rate of its own (``TransformerConfig.lr``): the core's parameters, then the rest.
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+    core_lr = getattr(model.dynamics.config, "lr", None)
+    if core_lr is None:
+        return [{"params": list(model.parameters())}]
+    core = {id(p) for p in model.dynamics.parameters()}
+    rest = [p for p in model.parameters() if id(p) not in core]
+    return [{"params": list(model.dynamics.parameters()), "lr": core_lr}, {"params": rest}]
+
+
 class Dreamer(torch.nn.Module):
     """World model + actor-critic, acting in ``num_envs`` envs at once.
 
@@ -77,7 +91,7 @@ class Dreamer(torch.nn.Module):
                                       transformer=config.transformer)
         feature_size = self.world_model.dynamics.config.feature_size
         self.actor_critic = ActorCritic(config.actor_critic, feature_size, A, self.discrete)
-        self.wm_opt = torch.optim.Adam(self.world_model.parameters(), config.world_model.lr,
+        self.wm_opt = torch.optim.Adam(world_model_groups(self.world_model), config.world_model.lr,
                                        eps=1e-8, fused=True)  # fused: see ActorCritic
         self.state, self.prev_action = None, None
 

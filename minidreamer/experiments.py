@@ -33,6 +33,7 @@ import torch
 from minidreamer.agent import AgentConfig, Dreamer, load_checkpoint
 from minidreamer.envs import GrowingBlackout, make_env
 from minidreamer.run import RunConfig, evaluate, read_metrics, train_agent
+from minidreamer.world_model import open_loop
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,3 +155,76 @@ def seconds_per_update(out_dir: str) -> float:
     """
     m = read_metrics(out_dir)
     return float(m["minutes"][-1] * 60 / max(m["updates"][-1], 1))
+
+
+@torch.no_grad()
+def _memory_episodes(run: RunConfig, height: int, episodes: int, seed: int):
+    """Random-action episodes of occluded Catch as tensors, and the board's width: obs
+    ``(N, T, C, H, W)``, one-hot actions ``(N, T, 3)`` (the action after each frame; zeros after
+    the last), is_first ``(N, T)``, the landing reward ``(N,)``, the ball's column ``(N,)``;
+    T = ``height``."""
+    env = make_env(run.env_id, size=run.size, **{**run.kwargs_of(0), "height": height,
+                                                "occluded": True})
+    rng = np.random.default_rng(seed)
+    obs = np.zeros((episodes, height, *env.observation_space.shape), np.uint8)
+    moves = rng.integers(0, 3, (episodes, height - 1))
+    landing, column = np.zeros(episodes, np.float32), np.zeros(episodes, np.int64)
+    for i in range(episodes):
+        obs[i, 0], info = env.reset(seed=int(rng.integers(2**31)))
+        column[i] = info["ball_col"]
+        for t, a in enumerate(moves[i]):
+            obs[i, t + 1], landing[i], *_ = env.step(int(a))
+    action = torch.zeros(episodes, height, 3)
+    action[:, :-1] = torch.nn.functional.one_hot(torch.as_tensor(moves), 3).float()
+    is_first = torch.zeros(episodes, height, dtype=torch.bool)
+    is_first[:, 0] = True
+    return (torch.as_tensor(obs), action, is_first, torch.as_tensor(landing),
+            torch.as_tensor(column)), env.unwrapped.width
+
+
+def _held_out_accuracy(x: torch.Tensor, y: torch.Tensor, classes: int) -> float:
+    """A linear read-out (softmax regression) fitted on the first half, scored on the second."""
+    half = len(x) // 2
+    x = (x - x[:half].mean(0)) / (x[:half].std(0) + 1e-3)
+    with torch.enable_grad():
+        probe = torch.nn.Linear(x.shape[1], classes)
+        opt = torch.optim.Adam(probe.parameters(), 1e-2)
+        for _ in range(300):
+            loss = torch.nn.functional.cross_entropy(probe(x[:half]), y[:half])
+            opt.zero_grad()
+            (loss + 1e-3 * probe.weight.pow(2).sum()).backward()
+            opt.step()
+    return float((probe(x[half:]).argmax(-1) == y[half:]).float().mean())
+
+
+@torch.no_grad()
+def memory_check(agent: Dreamer, run: RunConfig, height: int, episodes: int = 600,
+                 seed: int = 123) -> dict:
+    """Does the world model remember the hidden ball? Seconds on a checkpoint, no agent runs.
+
+    On ``episodes`` random-action episodes of occluded Catch of ``height``:
+
+    - ``landing``: the model sees frame 0 only (the ball visible), then dreams to the landing
+      with the real actions; the fraction of episodes whose predicted landing reward has the
+      right sign, averaged over caught and missed episodes (so a model that always says "missed"
+      scores 0.5, not the 0.8 of missed balls);
+    - ``column``: at each step t = 1 .. height-1 of the filtered episode, the ball's column read
+      linearly from h_t (fitted on half the episodes, scored on the other half; chance 0.2).
+      This is what the actor, which reads (h_t, z_t), can know of the ball while it is hidden.
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+    wm = agent.world_model
+    device = agent.device
+    tensors, width = _memory_episodes(run, height, episodes, seed)
+    obs, action, is_first, landing, column = (x.to(device) for x in tensors)
+    _, states = open_loop(wm, obs, action, is_first, context=1)
+    predicted = wm.reward(states.features()[:, -1]).float()
+    right = (torch.sign(predicted) == torch.sign(landing)).float()
+    caught = landing > 0
+    balanced = 0.5 * (right[caught].mean() + right[~caught].mean()) if caught.any() else right.mean()
+    post, _ = wm.dynamics.observe(wm.encoder(wm.preprocess(obs)), action, is_first)
+    h = post.deter.float().cpu()
+    return {"landing": float(balanced),
+            "column": [_held_out_accuracy(h[:, t], column.cpu(), width)
+                       for t in range(1, height)]}

@@ -82,6 +82,7 @@ class TransformerConfig:
     memory_length: int = 40  # M, tokens each query sees, itself included; [DwT] 40 (and 1)
     gate_bias: float = 2.0  # b_g of the GRU-type gate; [GTrXL] 2: near identity at the start
     gated: bool = True  # GTrXL's gates; False: plain pre-LN residual sums as [STORM]
+    lr: float | None = None  # Adam lr of the core's own parameters; None: the world model's
     position_buckets: int = 32  # distance buckets of the attention bias; [T5] 32
     position_max_distance: int = 128  # distances beyond it share the last bucket; [T5] 128
     stoch_vars: int = 32  # S, as in RSSMConfig; [DV3] 32
@@ -108,6 +109,8 @@ class TransformerConfig:
         if not (0.0 <= self.dropout < 1.0 and 0.0 <= self.unimix < 1.0):
             raise ValueError(f"TransformerConfig: dropout and unimix must be in [0, 1), got "
                              f"{self.dropout!r}, {self.unimix!r}")
+        if self.lr is not None and not self.lr > 0:
+            raise ValueError(f"TransformerConfig.lr must be None or > 0, got {self.lr!r}")
         if self.blackout not in BLACKOUT:
             raise ValueError(f"TransformerConfig.blackout must be one of {', '.join(BLACKOUT)}; "
                              f"got {self.blackout!r}")

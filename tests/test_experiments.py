@@ -129,3 +129,22 @@ def test_cli_trains_a_transformer_under_blackouts_and_evaluates_it(tmp_path, cap
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["episodes"] == 2
     with pytest.raises(ValueError, match=r"--env-arg 'height': write KEY=INT"):
         main(argv[:-1] + ["height"])
+
+
+def test_memory_check_reads_only_h_and_scores_held_out_episodes():
+    # A transformer with M = 1 builds h_t from step t-1 alone: from step 2 on, nothing of frame
+    # 0 (the only frame that shows the ball before it lands) can be in h_t, so a read-out that
+    # is held out and reads only h must stay near chance (1 in 5) there. Margin: chance + 5
+    # standard errors of 300 held-out episodes.
+    run = X.memory_task(TINY)
+    agent = X.make_agent(X.core(TINY.agent, "transformer", memory_length=1), run, seed=0)
+    check = X.memory_check(agent, run, height=6, episodes=600)
+    assert len(check["column"]) == 5 and 0.0 <= check["landing"] <= 1.0
+    assert max(check["column"][1:]) < 0.2 + 5 * (0.2 * 0.8 / 300) ** 0.5, check
+    # the read-out itself: a column written into the features is read back, noise is not
+    g = torch.Generator().manual_seed(0)
+    column = torch.randint(0, 5, (600,), generator=g)
+    noise = torch.randn(600, 32, generator=g)
+    written = torch.cat([torch.nn.functional.one_hot(column, 5).float(), noise], 1)
+    assert X._held_out_accuracy(written, column, 5) > 0.95
+    assert X._held_out_accuracy(noise, column, 5) < 0.2 + 5 * (0.2 * 0.8 / 300) ** 0.5
