@@ -57,13 +57,15 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space):
 
 def world_model_groups(model: WorldModel) -> list[dict]:
     """The world model's Adam parameter groups: one, or two when the dynamics core has a
-    learning rate of its own (``TransformerConfig.lr``): the core's parameters, then the rest.
+    learning rate or a warm-up of its own (``TransformerConfig.lr``, ``warmup``): the core's
+    parameters, then the rest.
 
     Introduced in: notebooks/04_transformer.ipynb
     """
     core_lr = getattr(model.dynamics.config, "lr", None)
-    if core_lr is None:
+    if core_lr is None and not getattr(model.dynamics.config, "warmup", 0):
         return [{"params": list(model.parameters())}]
+    core_lr = model.config.lr if core_lr is None else core_lr
     core = {id(p) for p in model.dynamics.parameters()}
     rest = [p for p in model.parameters() if id(p) not in core]
     return [{"params": list(model.dynamics.parameters()), "lr": core_lr}, {"params": rest}]
@@ -135,6 +137,18 @@ class Dreamer(torch.nn.Module):
         """Forget the acting state (the next ``act`` starts from the initial state)."""
         self.state, self.prev_action = None, None
 
+    def warm_up_core(self):
+        """Set the core's learning rate for the coming update: it rises linearly over its first
+        ``TransformerConfig.warmup`` updates (counted by Adam's own step, so it resumes)."""
+        c = self.world_model.dynamics.config
+        if not getattr(c, "warmup", 0):
+            return
+        group = self.wm_opt.param_groups[0]
+        state = self.wm_opt.state.get(group["params"][0], {})
+        done = int(state["step"]) if "step" in state else 0
+        target = c.lr if c.lr is not None else self.config.world_model.lr
+        group["lr"] = target * min(1.0, (done + 1) / c.warmup)
+
     def train_step(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
         """One world-model update, then one actor-critic update from its posteriors.
 
@@ -151,6 +165,7 @@ class Dreamer(torch.nn.Module):
         self.wm_opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(wm.parameters(), wm.config.grad_clip)
+        self.warm_up_core()
         self.wm_opt.step()
         start = post.map(lambda x: x.detach().flatten(0, 1))  # (B, T, ...) -> (B*T, ...)
         start_cont = 1.0 - data["is_terminal"].flatten().float()

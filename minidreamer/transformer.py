@@ -83,6 +83,7 @@ class TransformerConfig:
     gate_bias: float = 2.0  # b_g of the GRU-type gate; [GTrXL] 2: near identity at the start
     gated: bool = True  # GTrXL's gates; False: plain pre-LN residual sums as [STORM]
     lr: float | None = None  # Adam lr of the core's own parameters; None: the world model's
+    warmup: int = 0  # updates over which the core's lr rises linearly from 0; 0: none
     position_buckets: int = 32  # distance buckets of the attention bias; [T5] 32
     position_max_distance: int = 128  # distances beyond it share the last bucket; [T5] 128
     stoch_vars: int = 32  # S, as in RSSMConfig; [DV3] 32
@@ -111,6 +112,8 @@ class TransformerConfig:
                              f"{self.dropout!r}, {self.unimix!r}")
         if self.lr is not None and not self.lr > 0:
             raise ValueError(f"TransformerConfig.lr must be None or > 0, got {self.lr!r}")
+        if not isinstance(self.warmup, int) or self.warmup < 0:
+            raise ValueError(f"TransformerConfig.warmup must be an int >= 0, got {self.warmup!r}")
         if self.blackout not in BLACKOUT:
             raise ValueError(f"TransformerConfig.blackout must be one of {', '.join(BLACKOUT)}; "
                              f"got {self.blackout!r}")

@@ -315,3 +315,31 @@ def test_the_transformer_core_learns_a_deterministic_toy_env():
     # seeds, so the old bar (0.9 at 300) held for some seeds only. Copying the last frame: 0.2.
     model_acc, copy_acc = fit_ring(wm, cfg.lr, updates=600)
     assert model_acc > 0.7 and copy_acc < 0.4, (model_acc, copy_acc)
+
+
+def test_the_cores_own_learning_rate_warms_up_and_resumes(tmp_path):
+    agent, run = tiny_transformer_agent(lr=4e-3, warmup=4)
+    core, rest = agent.wm_opt.param_groups
+    core_params = {id(p) for p in agent.world_model.dynamics.parameters()}
+    assert {id(p) for p in core["params"]} == core_params
+    assert rest["lr"] == agent.config.world_model.lr
+    batch = fake_batch(run.batch_size, run.seq_len, run.size, np.random.default_rng(0))
+    seen = []
+    for _ in range(2):
+        agent.train_step(batch)
+        seen.append(core["lr"])
+    assert seen == pytest.approx([1e-3, 2e-3]) and rest["lr"] == agent.config.world_model.lr
+    path = str(tmp_path / "ckpt.pt")
+    save_checkpoint(agent, path)
+    again, _ = tiny_transformer_agent(lr=4e-3, warmup=4)
+    load_checkpoint(again, path)
+    for _ in range(3):
+        again.train_step(batch)
+        seen.append(again.wm_opt.param_groups[0]["lr"])
+    assert seen[2:] == pytest.approx([3e-3, 4e-3, 4e-3])  # on from update 3, then flat
+    plain, _ = tiny_transformer_agent()  # neither: one group, as the GRU's and old checkpoints
+    assert len(plain.wm_opt.param_groups) == 1
+    with pytest.raises(ValueError, match="TransformerConfig.warmup must be an int >= 0, got -1"):
+        TransformerConfig(warmup=-1)
+    with pytest.raises(ValueError, match="TransformerConfig.lr must be None or > 0, got 0"):
+        TransformerConfig(lr=0)
