@@ -222,7 +222,8 @@ def memory_check(agent: Dreamer, run: RunConfig, height: int, episodes: int = 60
     predicted = wm.reward(states.features()[:, -1]).float()
     right = (torch.sign(predicted) == torch.sign(landing)).float()
     caught = landing > 0
-    balanced = 0.5 * (right[caught].mean() + right[~caught].mean()) if caught.any() else right.mean()
+    both = caught.any() and not caught.all()
+    balanced = 0.5 * (right[caught].mean() + right[~caught].mean()) if both else right.mean()
     post, _ = wm.dynamics.observe(wm.encoder(wm.preprocess(obs)), action, is_first)
     h = post.deter.float().cpu()
     return {"landing": float(balanced),
