@@ -158,11 +158,14 @@ def seconds_per_update(out_dir: str) -> float:
 
 
 @torch.no_grad()
-def _memory_episodes(run: RunConfig, height: int, episodes: int, seed: int):
+def memory_episodes(run: RunConfig, height: int, episodes: int, seed: int):
     """Random-action episodes of occluded Catch as tensors, and the board's width: obs
     ``(N, T, C, H, W)``, one-hot actions ``(N, T, 3)`` (the action after each frame; zeros after
     the last), is_first ``(N, T)``, the landing reward ``(N,)``, the ball's column ``(N,)``;
-    T = ``height``."""
+    T = ``height``.
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
     env = make_env(run.env_id, size=run.size, **{**run.kwargs_of(0), "height": height,
                                                 "occluded": True})
     rng = np.random.default_rng(seed)
@@ -216,7 +219,7 @@ def memory_check(agent: Dreamer, run: RunConfig, height: int, episodes: int = 60
     """
     wm = agent.world_model
     device = agent.device
-    tensors, width = _memory_episodes(run, height, episodes, seed)
+    tensors, width = memory_episodes(run, height, episodes, seed)
     obs, action, is_first, landing, column = (x.to(device) for x in tensors)
     _, states = open_loop(wm, obs, action, is_first, context=1)
     predicted = wm.reward(states.features()[:, -1]).float()

@@ -1,0 +1,124 @@
+"""Does the transformer core remember? Probes of issue #22 on occluded Catch, one row per seed.
+
+    python benchmarks/memory.py model --updates 500 --seeds 0 1 2 [--set transformer.gated=0 ...]
+    python benchmarks/memory.py agent --steps 10000 --seeds 0 1 2 [--set ...] [--runs DIR]
+
+Both start from the `small` preset's default agent (``dreamer_for("minidreamer/Catch-v0")``,
+notebooks 03 and 04 and the CLI) with ``--set part.field=value`` changes, e.g.
+``world_model.dynamics=transformer transformer.memory_length=16``.
+
+* ``model``: the world model alone, trained for ``--updates`` on segments of 1500 random-action
+  episodes of occluded Catch (``--height``, default 9: 7 steps with the ball hidden); then
+  ``experiments.memory_check``: the landing reward's sign dreamed from frame 0, and the ball's
+  column read from h at each hidden step. Seconds to a minute a row; screens a change before an
+  agent run.
+* ``agent``: the whole agent trained by ``run.train_agent`` for ``--steps`` env steps on that
+  task, then 100 greedy episodes (``caught``) and the same ``memory_check`` on its world model.
+
+Rows are appended to ``--csv`` (columns: kind, settings, seed, height, updates, steps, caught,
+landing, column_min, column_mean, minutes). No score is asserted anywhere.
+"""
+
+import argparse
+import csv
+import dataclasses
+import os
+import time
+
+import numpy as np
+import torch
+
+from minidreamer import experiments as X
+from minidreamer import presets
+from minidreamer.agent import Dreamer
+from minidreamer.run import evaluate, train_agent
+from minidreamer.world_model import world_model_loss
+
+FIELDS = ["kind", "settings", "seed", "height", "updates", "steps", "caught", "landing",
+          "column_min", "column_mean", "minutes"]
+
+
+def configure(changes: list[str], height: int, steps: int, seed: int):
+    """The default agent's config and a run of occluded Catch, with ``changes`` applied."""
+    config, run = presets.small().dreamer_for("minidreamer/Catch-v0")
+    for change in changes:
+        key, value = change.split("=")
+        part, field = key.split(".")
+        sub = getattr(config, part)
+        old = getattr(sub, field)
+        new = (value == "1" if isinstance(old, bool) else value if isinstance(old, str)
+               else float(value) if old is None or isinstance(old, float) else int(value))
+        config = dataclasses.replace(config, **{part: dataclasses.replace(sub, **{field: new})})
+    run = dataclasses.replace(run, steps=steps, seed=seed, eval_every=max(steps // 5, 1),
+                              eval_episodes=10, checkpoint_every=steps,
+                              env_kwargs={"height": height, "occluded": True})
+    return config, run
+
+
+def train_model_only(agent: Dreamer, run, updates: int, seed: int):
+    """World-model updates on uniform segments of random-action episodes laid end to end."""
+    (obs, action, is_first, landing, _), _ = X.memory_episodes(run, run.kwargs_of(0)["height"],
+                                                              1500, seed)
+    reward = torch.zeros(is_first.shape)
+    reward[:, -1] = landing
+    is_terminal = torch.zeros_like(is_first)
+    is_terminal[:, -1] = True
+    stream = {k: v.flatten(0, 1) for k, v in dict(obs=obs, action=action, reward=reward,
+                                                   is_first=is_first,
+                                                   is_terminal=is_terminal).items()}
+    rng, T = np.random.default_rng(seed), run.seq_len
+    for _ in range(updates):
+        index = torch.as_tensor(rng.integers(0, len(stream["obs"]) - T, run.batch_size))
+        index = index[:, None] + torch.arange(T)  # (B, T)
+        loss, _, _ = world_model_loss(agent.world_model, **{k: v[index]
+                                                            for k, v in stream.items()})
+        agent.wm_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(agent.world_model.parameters(),
+                                       agent.config.world_model.grad_clip)
+        agent.warm_up_core()
+        agent.wm_opt.step()
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("kind", choices=["model", "agent"])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--set", nargs="*", default=[], metavar="PART.FIELD=VALUE")
+    parser.add_argument("--height", type=int, default=9)
+    parser.add_argument("--updates", type=int, default=500)
+    parser.add_argument("--steps", type=int, default=10_000)
+    parser.add_argument("--runs", default="runs/memory", help="agent runs' folders")
+    parser.add_argument("--csv", default="memory_probes.csv")
+    args = parser.parse_args()
+    new_file = not os.path.exists(args.csv)
+    for seed in args.seeds:
+        config, run = configure(args.set, args.height, args.steps, seed)
+        agent = X.make_agent(config, run, seed)
+        start, row = time.time(), {"kind": args.kind, "settings": " ".join(args.set) or "default",
+                                   "seed": seed, "height": args.height}
+        if args.kind == "model":
+            train_model_only(agent, run, args.updates, seed)
+            row.update(updates=args.updates, steps="", caught="")
+        else:
+            out = os.path.join(args.runs, f"{'_'.join(args.set) or 'default'}_h{args.height}"
+                               f"_s{seed}".replace("=", "").replace("transformer.", ""))
+            summary = train_agent(agent, run, out, progress=False)
+            returns = evaluate(agent, run, 100, greedy=True, trained_steps=summary["steps"])
+            row.update(updates=summary["updates"], steps=summary["steps"],
+                       caught=f"{float((returns > 0).mean()):.2f}")
+        check = X.memory_check(agent, run, args.height)
+        row.update(landing=f"{check['landing']:.2f}", column_min=f"{min(check['column']):.2f}",
+                   column_mean=f"{np.mean(check['column']):.2f}",
+                   minutes=f"{(time.time() - start) / 60:.1f}")
+        print(row, flush=True)
+        with open(args.csv, "a", newline="") as f:
+            writer = csv.DictWriter(f, FIELDS)
+            if new_file:
+                writer.writeheader()
+                new_file = False
+            writer.writerow(row)
+
+
+if __name__ == "__main__":
+    main()
