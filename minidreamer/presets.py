@@ -193,10 +193,15 @@ def small() -> Preset:
     # Pendulum (seed 0, 20k env steps) the 10-step agent was at -726 after 4000 steps and -211
     # after 9000, the 15-step one at -443 and -123; so the default keeps [DV3]'s 15. A fourth
     # departure for vector observations, vector_scale (WorldModel's reconstruction_error).
+    # Its transformer core (notebook 04, `--dynamics transformer`) departs from [DwT] twice,
+    # found by #22's probes on occluded Catch (benchmarks/memory.py, data/README.md): plain
+    # pre-LN residual sums instead of GTrXL's gates, and the core's learning rate warmed up over
+    # its first 200 updates. See notebook 04's closing section for the probe table.
     default_agent = dataclasses.replace(
         agent, world_model=dataclasses.replace(agent.world_model, lr=3e-3, pixel_offset=0.0,
                                                decoder_zero_init=True, vector_scale=True),
-        actor_critic=dataclasses.replace(agent.actor_critic, entropy=3e-3))
+        actor_critic=dataclasses.replace(agent.actor_critic, entropy=3e-3),
+        transformer=dataclasses.replace(agent.transformer, gated=False, warmup=200))
     catch_dreamer = dataclasses.replace(catch, steps=6000, eval_every=500)
     # The default agent serves every env the preset does not name (the suite of
     # data/suite_small.csv: vector, Box-action and MiniGrid envs, the tiny games). The entries
@@ -226,16 +231,11 @@ def small() -> Preset:
         MDNRNNConfig(hidden=256, batch_size=16, seq_len=500),
         ControllerConfig(popsize=32, dreams=16, generations=20, temperature=1.15),
         episodes=400, vae_epochs=2.0, rnn_steps=600, rounds=1, round_episodes=400)
-    # Notebook 04: a lighter transformer (inner 256) and an 8-step horizon (episodes are <= 9
-    # steps) for its seven runs; the GRU reached 0.66 / 0.18 success at memory 1 / 7 after 6000
-    # steps in the calibration run, still rising.
-    # Entropy bonus 3e-3, ten times [DV3]'s: at 3e-4 the transformer agent's actor entropy fell
-    # to the unimix floor within 6000 steps and stayed there (the GRU's recovered). Probe, Catch
-    # height 10 without blackouts, 12k steps, 100 greedy episodes: caught 0.11 at 3e-4, 0.60 at
-    # 3e-3. Both cores get it, so that they stay the same agent.
-    agent04 = dataclasses.replace(
-        agent, actor_critic=dataclasses.replace(agent.actor_critic, imag_horizon=8, entropy=3e-3),
-        transformer=dataclasses.replace(agent.transformer, inner=256))
+    # Notebook 04 trains the default agent (#22): the same config as notebook 03 and the CLI.
+    # Its entropy bonus 3e-3 came from notebook 04 (at 3e-4 the transformer agent's actor
+    # entropy fell to the unimix floor within 6000 steps; Catch of height 10, 12k steps: caught
+    # 0.11 at 3e-4, 0.60 at 3e-3).
+    agent04 = default_agent
     run04 = dataclasses.replace(catch, steps=10_000, prefill=500, eval_every=1000,
                                 eval_episodes=10, checkpoint_every=2000)
     transformer = TransformerRun(agent04, run04, heights=(3, 5, 7, 9), long_memory=16,
