@@ -234,7 +234,8 @@ def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = ())
     """Load a checkpoint into ``agent`` (``weights_only=True``); returns its extra entries.
 
     Refuses a checkpoint of another config or action space, naming the differing fields, except
-    those in ``may_differ`` (e.g. ``"transformer.memory_length"``: [DwT]'s warm start of a
+    the unused core's (``transformer.*`` for the GRU, ``rssm.*`` for the transformer) and those
+    in ``may_differ`` (e.g. ``"transformer.memory_length"``: [DwT]'s warm start of a
     memory-40 model from a memory-1 one; the weights have the same shapes).
 
     Introduced in: notebooks/03_dreamer.ipynb
@@ -253,8 +254,11 @@ def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = ())
     defaults = config_dict(AgentConfig())
     saved = {**defaults, **{k: {**defaults[k], **v} if isinstance(defaults.get(k), dict) else v
                             for k, v in data["config"].items()}}
+    # the settings of the core a model does not use (the RSSM's beside a transformer, the
+    # transformer's beside the GRU) build nothing, so they may differ
+    unused = "transformer." if agent.config.world_model.dynamics == "gru" else "rssm."
     diffs = [d for d in config_diff(saved, config_dict(agent.config))
-             if d.split(":")[0] not in may_differ]
+             if d.split(":")[0] not in may_differ and not d.startswith(unused)]
     if repr(agent.action_space) != data["action_space"]:
         diffs.append(f"action_space: {data['action_space']} -> {agent.action_space!r}")
     shape = list(agent.world_model.obs_shape)  # checkpoints before #20 do not store it

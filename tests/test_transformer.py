@@ -343,3 +343,27 @@ def test_the_cores_own_learning_rate_warms_up_and_resumes(tmp_path):
         TransformerConfig(warmup=-1)
     with pytest.raises(ValueError, match="TransformerConfig.lr must be None or > 0, got 0"):
         TransformerConfig(lr=0)
+
+
+def test_checkpoints_ignore_the_settings_of_the_core_not_in_use(tmp_path):
+    # A GRU agent's checkpoint holds transformer settings it never built (and the other way
+    # round); a change of those defaults (#22's) must not lock users out of their runs.
+    agent, _ = tiny_transformer_agent()
+    obs = spaces.Box(0, 255, agent.world_model.obs_shape, np.uint8)
+
+    def variant(dynamics, deter=16, **transformer):
+        c = agent.config
+        return Dreamer(dataclasses.replace(
+            c, world_model=dataclasses.replace(c.world_model, dynamics=dynamics),
+            transformer=dataclasses.replace(c.transformer, **transformer),
+            rssm=dataclasses.replace(c.rssm, deter_size=deter)), obs, agent.action_space)
+
+    path = str(tmp_path / "ckpt.pt")
+    save_checkpoint(variant("gru"), path)
+    load_checkpoint(variant("gru", warmup=7, gated=False), path)  # unused transformer: loads
+    with pytest.raises(ValueError, match=r"rssm.deter_size: 16 -> 24"):  # in use: refused
+        load_checkpoint(variant("gru", deter=24), path)
+    save_checkpoint(variant("transformer"), path)
+    load_checkpoint(variant("transformer", deter=24), path)  # unused RSSM: loads
+    with pytest.raises(ValueError, match=r"transformer.warmup: 0 -> 7"):
+        load_checkpoint(variant("transformer", warmup=7), path)
