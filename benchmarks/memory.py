@@ -42,9 +42,13 @@ def configure(changes: list[str], height: int, steps: int, seed: int):
     """The default agent's config and a run of occluded Catch, with ``changes`` applied."""
     config, run = presets.small().dreamer_for("minidreamer/Catch-v0")
     for change in changes:
-        key, value = change.split("=")
-        part, field = key.split(".")
-        sub = getattr(config, part)
+        key, _, value = change.partition("=")
+        part, _, field = key.partition(".")
+        sub = getattr(config, part, None)
+        if not value or sub is None or not hasattr(sub, field):
+            raise SystemExit(f"--set {change!r}: expected PART.FIELD=VALUE with PART one of "
+                             f"world_model, rssm, actor_critic, transformer and FIELD one of its "
+                             f"config's fields (e.g. transformer.warmup=200)")
         old = getattr(sub, field)
         new = (value == "1" if isinstance(old, bool) else value if isinstance(old, str)
                else float(value) if old is None or isinstance(old, float) else int(value))
