@@ -5,7 +5,8 @@
 
 Both start from the `small` preset's default agent (``dreamer_for("minidreamer/Catch-v0")``,
 notebooks 03 and 04 and the CLI) with ``--set part.field=value`` changes, e.g.
-``world_model.dynamics=transformer transformer.memory_length=16``.
+``world_model.dynamics=transformer transformer.memory_length=16`` (``run.FIELD`` changes the run,
+e.g. ``run.seq_len=32 run.batch_size=8`` for segments that hold a taller episode).
 
 * ``model``: the world model alone, trained for ``--updates`` on segments of 1500 random-action
   episodes of occluded Catch (``--height``, default 9: 7 steps with the ball hidden); then
@@ -41,21 +42,24 @@ FIELDS = ["kind", "settings", "seed", "height", "updates", "steps", "caught", "l
 def configure(changes: list[str], height: int, steps: int, seed: int):
     """The default agent's config and a run of occluded Catch, with ``changes`` applied."""
     config, run = presets.small().dreamer_for("minidreamer/Catch-v0")
-    for change in changes:
-        key, _, value = change.partition("=")
-        part, _, field = key.partition(".")
-        sub = getattr(config, part, None)
-        if not value or sub is None or not hasattr(sub, field):
-            raise SystemExit(f"--set {change!r}: expected PART.FIELD=VALUE with PART one of "
-                             f"world_model, rssm, actor_critic, transformer and FIELD one of its "
-                             f"config's fields (e.g. transformer.warmup=200)")
-        old = getattr(sub, field)
-        new = (value == "1" if isinstance(old, bool) else value if isinstance(old, str)
-               else float(value) if old is None or isinstance(old, float) else int(value))
-        config = dataclasses.replace(config, **{part: dataclasses.replace(sub, **{field: new})})
     run = dataclasses.replace(run, steps=steps, seed=seed, eval_every=max(steps // 5, 1),
                               eval_episodes=10, checkpoint_every=steps,
                               env_kwargs={"height": height, "occluded": True})
+    for change in changes:
+        key, _, value = change.partition("=")
+        part, _, field = key.partition(".")
+        sub = run if part == "run" else getattr(config, part, None)
+        if not value or sub is None or not hasattr(sub, field):
+            raise SystemExit(f"--set {change!r}: expected PART.FIELD=VALUE with PART one of "
+                             f"world_model, rssm, actor_critic, transformer, run and FIELD one of "
+                             f"its config's fields (e.g. transformer.warmup=200, run.seq_len=32)")
+        old = getattr(sub, field)
+        new = (value == "1" if isinstance(old, bool) else value if isinstance(old, str)
+               else float(value) if old is None or isinstance(old, float) else int(value))
+        if part == "run":
+            run = dataclasses.replace(run, **{field: new})
+        else:
+            config = dataclasses.replace(config, **{part: dataclasses.replace(sub, **{field: new})})
     return config, run
 
 
