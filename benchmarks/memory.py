@@ -17,7 +17,8 @@ e.g. ``run.seq_len=32 run.batch_size=8`` for segments that hold a taller episode
   task, then 100 greedy episodes (``caught``) and the same ``memory_check`` on its world model.
 
 Rows are appended to ``--csv`` (columns: kind, settings, seed, height, updates, steps, caught,
-landing, column_min, column_mean, minutes). No score is asserted anywhere.
+landing, column_min, column_mean, minutes, column_by_step: the read-out at steps 1 .. height - 1).
+No score is asserted anywhere.
 """
 
 import argparse
@@ -36,7 +37,7 @@ from minidreamer.run import evaluate, train_agent
 from minidreamer.world_model import world_model_loss
 
 FIELDS = ["kind", "settings", "seed", "height", "updates", "steps", "caught", "landing",
-          "column_min", "column_mean", "minutes"]
+          "column_min", "column_mean", "minutes", "column_by_step"]
 
 
 def configure(changes: list[str], height: int, steps: int, seed: int):
@@ -99,7 +100,6 @@ def main():
     parser.add_argument("--runs", default="runs/memory", help="agent runs' folders")
     parser.add_argument("--csv", default="memory_probes.csv")
     args = parser.parse_args()
-    new_file = not os.path.exists(args.csv)
     for seed in args.seeds:
         config, run = configure(args.set, args.height, args.steps, seed)
         agent = X.make_agent(config, run, seed)
@@ -112,19 +112,28 @@ def main():
             out = os.path.join(args.runs, f"{'_'.join(args.set) or 'default'}_h{args.height}"
                                f"_s{seed}".replace("=", "").replace("transformer.", ""))
             summary = train_agent(agent, run, out, progress=False)
+            if summary["interrupted"]:  # no row for a run cut short; rerun to resume it
+                raise SystemExit(f"interrupted at {summary['steps']} env steps; {out} keeps it")
             returns = evaluate(agent, run, 100, greedy=True, trained_steps=summary["steps"])
             row.update(updates=summary["updates"], steps=summary["steps"],
                        caught=f"{float((returns > 0).mean()):.2f}")
         check = X.memory_check(agent, run, args.height)
         row.update(landing=f"{check['landing']:.2f}", column_min=f"{min(check['column']):.2f}",
                    column_mean=f"{np.mean(check['column']):.2f}",
-                   minutes=f"{(time.time() - start) / 60:.1f}")
+                   minutes=f"{(time.time() - start) / 60:.1f}",
+                   column_by_step=" ".join(f"{c:.2f}" for c in check["column"]))
         print(row, flush=True)
+        # looked at when the row is written, as several calls may share one table; an older table
+        # without the last columns keeps its own header
+        fields, new_file = FIELDS, not os.path.exists(args.csv)
+        if not new_file:
+            with open(args.csv) as f:
+                header = next((line for line in f if not line.startswith("#")), "")
+            fields = next(csv.reader([header]), None) or FIELDS
         with open(args.csv, "a", newline="") as f:
-            writer = csv.DictWriter(f, FIELDS)
+            writer = csv.DictWriter(f, fields, extrasaction="ignore")
             if new_file:
                 writer.writeheader()
-                new_file = False
             writer.writerow(row)
 
 
