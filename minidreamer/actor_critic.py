@@ -54,6 +54,9 @@ class ActorCriticConfig:
     slow_critic_decay: float = 0.98  # EMA of the slow critic; [DV3] 0.98
     slow_critic_reg: float = 1.0  # weight of the pull towards the slow critic; [DV3] 1
     return_decay: float = 0.99  # EMA of the return percentile range; [DV3] 0.99
+    # weight of the critic's loss on *replayed* returns (``replay_return``); 0 turns it off.
+    # [DV3] v1 has none; the later official code's ``repval`` loss is on with weight 0.3.
+    replay_value: float = 0.0
     actor_lr: float = 3e-5  # [DV3] 3e-5
     critic_lr: float = 3e-5  # [DV3] 3e-5
     grad_clip: float = 100.0  # global norm; [DV3] 100
@@ -66,6 +69,41 @@ class ActorCriticConfig:
         if not (0 < self.discount <= 1 and 0 <= self.lambda_ <= 1):
             raise ValueError(f"need 0 < discount <= 1 and 0 <= lambda_ <= 1, got "
                              f"{self.discount}, {self.lambda_}")
+
+
+def replay_return(reward: torch.Tensor, is_terminal: torch.Tensor, is_first: torch.Tensor,
+                  boot: torch.Tensor, discount: float, lambda_: float):
+    """Lambda-returns along a *replayed* sequence: real rewards and real episode ends,
+    bootstrapped at every step with the imagined return from that state.
+
+        R_t = r_{t+1} + gamma (1 - term_{t+1}) ((1 - l_{t+1}) boot_{t+1} + l_{t+1} R_{t+1})
+
+    with R_{T-1} = boot_{T-1}, and l_{t+1} = lambda, or 0 where s_{t+1} is its episode's last
+    step (the next step starts a new one). ``boot[:, t]`` is the imagined lambda-return R_0 of the
+    dream started from replayed step t. This grounds the critic in what really happened: a state
+    from which real episodes end soon gets a low value even where the continue head has not
+    learned that they end (CartPole's cart at the edge of the track, notebook 06). It follows the
+    later official DreamerV3 code's ``repval`` loss (not in [DV3] v1's paper).
+
+    ``reward[:, t]`` and ``is_terminal[:, t]`` belong to frame t (the reward of arriving there).
+    Shapes: all ``(B, T)`` -> returns ``(B, T-1)`` for s_0..s_{T-2} and their weights ``(B, T-1)``:
+    0 where s_{t+1} starts a new episode (s_t is the last step of its own, with no target).
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
+    T = reward.shape[1]
+    if T < 2:
+        raise ValueError(f"replay_return needs sequences of at least 2 steps, got {T}")
+    live = discount * (1.0 - is_terminal[:, 1:].float())  # (B, T-1): gamma c_{t+1}
+    last = torch.zeros_like(live)
+    last[:, :-1] = is_first[:, 2:].float()  # s_{t+1} is the last step when s_{t+2} is a reset
+    lam = lambda_ * (1.0 - last)
+    returns, next_ret = [], boot[:, -1]
+    for t in reversed(range(T - 1)):
+        next_ret = reward[:, t + 1] + live[:, t] * (
+            (1 - lam[:, t]) * boot[:, t + 1] + lam[:, t] * next_ret)
+        returns.append(next_ret)
+    return torch.stack(returns[::-1], 1), 1.0 - is_first[:, 1:].float()
 
 
 def lambda_return(reward: torch.Tensor, cont: torch.Tensor, value: torch.Tensor,
@@ -249,24 +287,29 @@ class ActorCritic(nn.Module):
         return self.actor(one_hot_features(state.deter, state.stoch)).sample()
 
     def update(self, world_model, start, start_cont: torch.Tensor,
-               dtype: torch.dtype = torch.float32) -> dict[str, torch.Tensor]:
+               dtype: torch.dtype = torch.float32, replay: dict | None = None
+               ) -> dict[str, torch.Tensor]:
         """One actor and one critic step from imagined trajectories; their metrics.
 
         ``dtype``: what the dream and the losses compute in (``machine.precision``); bf16 runs
-        them under autocast, the gradient steps stay in float32.
+        them under autocast, the gradient steps stay in float32. ``replay``: the batch's
+        ``reward``, ``is_terminal`` and ``is_first``, ``(B, T)`` each, with ``start`` their
+        posteriors flattened in that order; the critic then also learns the replayed returns
+        (``replay_return``) when ``config.replay_value`` > 0.
 
         Shapes: ``start`` states ``(N, ...)`` (flattened replay posteriors), ``start_cont``
         ``(N,)``: 0 where the start state is terminal.
         """
         with machine.autocast(dtype, start_cont.device):
-            actor_loss, critic_loss, metrics = self.losses(world_model, start, start_cont, dtype)
+            actor_loss, critic_loss, metrics = self.losses(world_model, start, start_cont, dtype,
+                                                           replay)
         self._step(self.actor_opt, actor_loss, self.actor.parameters())
         self._step(self.critic_opt, critic_loss, self.critic.net.parameters())
         self.critic.update_slow()
         return metrics
 
     def losses(self, world_model, start, start_cont: torch.Tensor,
-               dtype: torch.dtype = torch.float32):
+               dtype: torch.dtype = torch.float32, replay: dict | None = None):
         """The actor's and the critic's losses on dreams from ``start``, and the metrics.
 
         Shapes: as ``update``; returns two scalars and a dict of scalars.
@@ -318,10 +361,25 @@ class ActorCritic(nn.Module):
         with torch.no_grad():
             slow_value = self.critic.value(feat, slow=True)[:, :-1]  # feat: either form
         critic_loss = (weight * self.critic.loss(critic_logits[:, :-1], ret, slow_value)).mean()
+        metrics = {}
+        if replay is not None and c.replay_value > 0:
+            # the dream's first state is the replayed one: its logits and slow values are
+            # those of the replayed sequence, so this term costs no extra pass of the critic
+            B, T = replay["reward"].shape
+            rep_ret, rep_weight = replay_return(
+                replay["reward"], replay["is_terminal"], replay["is_first"],
+                ret[:, 0].detach().reshape(B, T), c.discount, c.lambda_)
+            logits = critic_logits[:, 0].reshape(B, T, -1)[:, :-1]
+            slow = slow_value[:, 0].reshape(B, T)[:, :-1]
+            replay_loss = (rep_weight * self.critic.loss(logits, rep_ret, slow)).mean()
+            critic_loss = critic_loss + c.replay_value * replay_loss
+            metrics = {"replay_value_loss": replay_loss.detach(),
+                       "replay_return": rep_ret.mean().detach()}
         return actor_loss, critic_loss, {
             "actor_loss": actor_loss.detach(), "critic_loss": critic_loss.detach(),
             "entropy": entropy.mean().detach(), "return": ret.mean().detach(),
-            "return_scale": scale.detach(), "imagined_reward": reward.mean().detach()}
+            "return_scale": scale.detach(), "imagined_reward": reward.mean().detach(),
+            **metrics}
 
     def _step(self, opt, loss, params):
         opt.zero_grad(set_to_none=True)

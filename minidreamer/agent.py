@@ -169,7 +169,8 @@ class Dreamer(torch.nn.Module):
         self.wm_opt.step()
         start = post.map(lambda x: x.detach().flatten(0, 1))  # (B, T, ...) -> (B*T, ...)
         start_cont = 1.0 - data["is_terminal"].flatten().float()
-        ac = self.actor_critic.update(wm, start, start_cont, dtype)
+        replay = {k: data[k] for k in ("reward", "is_terminal", "is_first")}
+        ac = self.actor_critic.update(wm, start, start_cont, dtype, replay)
         metrics = {**terms, **ac}
         bad = [k for k, v in ac.items() if not torch.isfinite(v)]
         if bad:

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -9,8 +11,8 @@ from minidreamer.envs import make_env
 from minidreamer.replay import Replay, ReplayConfig
 from minidreamer.rssm import RSSMConfig
 from minidreamer.run import RunConfig, read_metrics, train_agent
-from minidreamer.train import collect
-from minidreamer.world_model import WorldModelConfig
+from minidreamer.train import batch_to_torch, collect
+from minidreamer.world_model import WorldModelConfig, world_model_loss
 
 TINY = AgentConfig(WorldModelConfig(cnn_depth=4, mlp_units=16, mlp_layers=1, num_bins=31),
                    RSSMConfig(deter_size=16, stoch_vars=2, stoch_classes=4, hidden=16),
@@ -37,6 +39,33 @@ def test_one_update_changes_every_parameter_group():
         changed = [not torch.equal(before[k], v) for k, v in agent.state_dict().items()
                    if k.startswith(group) and v.dtype.is_floating_point]
         assert changed and any(changed), group
+
+
+def test_the_replayed_returns_train_the_critic_only_when_weighted():
+    torch.manual_seed(0)
+    agent, replay, _ = catch_agent_and_replay()
+    wm, ac = agent.world_model, agent.actor_critic
+    batch = replay.sample(4, 8, np.random.default_rng(0))
+    tensors = batch_to_torch(batch)
+    data = {k: tensors[k] for k in ("reward", "is_terminal", "is_first")}
+    _, _, post = world_model_loss(wm, **tensors)
+    start = post.map(lambda x: x.detach().flatten(0, 1))
+    cont = 1.0 - data["is_terminal"].flatten().float()
+
+    def critic_loss(weight, replay):
+        ac.config = dataclasses.replace(ac.config, replay_value=weight)
+        torch.manual_seed(1)  # the same dream each time
+        _, loss, metrics = ac.losses(wm, start, cont, replay=replay)
+        return loss, metrics
+
+    plain, metrics = critic_loss(0.0, None)
+    assert "replay_value_loss" not in metrics
+    assert torch.equal(critic_loss(0.0, data)[0], plain)  # weight 0: exactly the v1 loss
+    weighted, metrics = critic_loss(0.3, data)
+    assert metrics["replay_value_loss"] > 0
+    assert torch.allclose(weighted, plain + 0.3 * metrics["replay_value_loss"])
+    agent.actor_critic.config = dataclasses.replace(ac.config, replay_value=0.3)
+    assert "replay_value_loss" in agent.train_step(batch)
 
 
 def test_the_discrete_update_refuses_start_states_that_are_not_one_hot():

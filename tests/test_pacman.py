@@ -17,7 +17,7 @@ from minidreamer.folder import load_run
 from minidreamer.run import REPLAY_MODES, RunConfig, evaluate, make_replay
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-SHIPPED = ROOT / "data" / "mspacman_small"
+SHIPPED = [ROOT / "data" / "mspacman_100k", ROOT / "data" / "mspacman_small"]  # notebook 05
 TINY = presets.load_preset("tiny")
 
 
@@ -91,8 +91,9 @@ def test_dream_from_real_shapes_and_play():
     assert len(frames) == len(rewards) + 1 and rewards.sum() in (-1.0, 1.0)
 
 
-def test_shipped_agent_loads_with_weights_only_and_acts(monkeypatch):
-    checkpoint = SHIPPED / "checkpoint.pt"
+@pytest.mark.parametrize("shipped", SHIPPED, ids=lambda p: p.name)
+def test_shipped_agent_loads_with_weights_only_and_acts(monkeypatch, shipped):
+    checkpoint = shipped / "checkpoint.pt"
     assert checkpoint.stat().st_size <= 20 * 2**20
     calls = []
     load = torch.load
@@ -105,8 +106,10 @@ def test_shipped_agent_loads_with_weights_only_and_acts(monkeypatch):
     actions = [agent.act(obs[None], np.array([t == 0]))[0] for t in range(3)]
     assert all(env.action_space.contains(int(a)) for a in actions)
     # the metrics the notebook draws are beside it
-    header = (SHIPPED / "metrics.csv").read_text().splitlines()[0].split(",")
+    header = (shipped / "metrics.csv").read_text().splitlines()[0].split(",")
     assert {"step", "eval_sampled", "eval_greedy", "loss_reward"} <= set(header)
+    scored = json.loads((shipped / "eval.json").read_text())["result"]  # the notebook's 50k row
+    assert scored["episodes"] == 100 and scored["trained_steps"] == extra["step"]
 
 
 def test_a_checkpoint_of_another_action_space_is_refused(tmp_path):
