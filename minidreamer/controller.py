@@ -45,7 +45,7 @@ class ControllerConfig:
     use_c: bool = True  # feed M's cell state c as well; [WM code] feeds z, c and h
     popsize: int = 64  # candidates per generation; [WM] 64
     dreams: int = 16  # dreams per candidate; [WM] 16
-    generations: int = 100  # [WM] ran ~1500 on 64 CPUs
+    generations: int = 100  # [WM code] README: 200 are enough; its shipped run went to 2650
     sigma0: float = 0.1  # initial step size; [WM code] 0.1
     temperature: float = 1.25  # tau of the dream; [WM code] trains at 1.25
     max_steps: int = 2100  # a dream episode's cap, as the real game's [WM code]

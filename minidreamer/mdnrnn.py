@@ -52,7 +52,9 @@ class MDNRNNConfig:
     lr: float = 1e-3  # Adam; [WM code] 1e-3
     grad_clip: float = 1.0  # per-element gradient clip; [WM code] 1.0
     batch_size: int = 100  # sequences per update; [WM code] 100
-    seq_len: int = 1000  # steps per sequence, from an episode's start; [WM code] 1000
+    # steps per sequence, from an episode's start. NOTE(vs paper): [WM code]'s Doom M trains on
+    # chunks of 500 of one stream, its LSTM state carried from chunk to chunk (1000 is CarRacing's)
+    seq_len: int = 1000
 
     def __post_init__(self):
         for name in ("hidden", "mixtures", "batch_size", "seq_len"):

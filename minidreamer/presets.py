@@ -219,13 +219,14 @@ def small() -> Preset:
                "ALE/*": DreamerRun(agent, atari)}
     # World Models on 2 cores (notebook 01): 4% of the paper's rollouts, V at half width for 2
     # epochs (not 10), M at half the paper's units on each episode's first 500 steps, CMA-ES at
-    # half the paper's population for a few dozen generations (not ~1500). Then one round of the
-    # paper's iterative procedure [WM Sec. 5], which the paper does not run on Take Cover. On one
-    # 2-core machine (stops 15-16), real score over 100 episodes: the whole recipe at seeds 0, 1, 2
-    # went from 183, 181, 180 (each one-shot C hugs a wall) to 347, 304, 194; other draws of the
-    # round on seed 0's run 409, 449, 666; a second round did not add (seed 0: 210). Seeds 3, 4
-    # (stop 17): 301 -> 254, 181 -> 182. Rounds spread over noisy copies of C (round_spread, left
-    # at 0): mean 397 at 0.1, 262 at 0.2 over seeds 0-4 (data/worldmodels_spread_small.csv).
+    # half the paper's population for a few dozen generations (its code: 200 or more). Then one
+    # round of the paper's iterative procedure [WM Sec. 5], which the paper does not run on Take
+    # Cover. On one 2-core machine (stops 15-16), real score over 100 episodes: the whole recipe at
+    # seeds 0, 1, 2 went from 183, 181, 180 (each one-shot C hugs a wall) to 347, 304, 194; other
+    # draws of the round on seed 0's run 409, 449, 666; a second round did not add (seed 0: 210).
+    # Seeds 3, 4 (stop 17): 301 -> 254, 181 -> 182. Rounds spread over noisy copies of C
+    # (round_spread, left at 0): mean 397 at 0.1, 262 at 0.2 over seeds 0-4
+    # (data/worldmodels_spread_small.csv).
     worldmodels = WorldModelsRun(
         VAEConfig(z_size=32, depth=16, lr=1e-3),
         MDNRNNConfig(hidden=256, batch_size=16, seq_len=500),

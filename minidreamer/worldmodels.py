@@ -54,7 +54,7 @@ class WorldModelsRun:
     controller: ControllerConfig
     episodes: int = 10_000  # random rollouts; [WM] 10,000
     vae_epochs: float = 10.0  # passes of V over all frames; [WM code] 10
-    rnn_steps: int = 4000  # M updates; [WM code] 4000 at batch 100 x 1000 steps
+    rnn_steps: int = 4000  # M updates; [WM code] CarRacing's 4000; its Doom M: 24,380 (400 epochs)
     eval_episodes: int = 100  # real episodes per controller; [WM] 100
     max_steps: int = 2100  # real and dreamed episode cap; [WM code] 2100
     env_id: str = "VizdoomTakeCover-v1"
