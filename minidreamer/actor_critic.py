@@ -83,7 +83,9 @@ def replay_return(reward: torch.Tensor, is_terminal: torch.Tensor, is_first: tor
     dream started from replayed step t. This grounds the critic in what really happened: a state
     from which real episodes end soon gets a low value even where the continue head has not
     learned that they end (CartPole's cart at the edge of the track, notebook 06). It follows the
-    later official DreamerV3 code's ``repval`` loss (not in [DV3] v1's paper).
+    later official DreamerV3 code's ``repval`` loss (not in [DV3] v1's paper). Off in every
+    preset: on CartPole (weight 0.3, 4 seeds) it changed which seeds lost the task, not how many
+    (``data/cartpole_probes_small.csv``).
 
     ``reward[:, t]`` and ``is_terminal[:, t]`` belong to frame t (the reward of arriving there).
     Shapes: all ``(B, T)`` -> returns ``(B, T-1)`` for s_0..s_{T-2} and their weights ``(B, T-1)``:
