@@ -69,6 +69,9 @@ class ActorCriticConfig:
         if not (0 < self.discount <= 1 and 0 <= self.lambda_ <= 1):
             raise ValueError(f"need 0 < discount <= 1 and 0 <= lambda_ <= 1, got "
                              f"{self.discount}, {self.lambda_}")
+        if self.replay_value < 0:
+            raise ValueError(f"replay_value must be >= 0 (0 turns the replayed-returns loss off), "
+                             f"got {self.replay_value}")
 
 
 def replay_return(reward: torch.Tensor, is_terminal: torch.Tensor, is_first: torch.Tensor,
@@ -96,16 +99,12 @@ def replay_return(reward: torch.Tensor, is_terminal: torch.Tensor, is_first: tor
     T = reward.shape[1]
     if T < 2:
         raise ValueError(f"replay_return needs sequences of at least 2 steps, got {T}")
-    live = discount * (1.0 - is_terminal[:, 1:].float())  # (B, T-1): gamma c_{t+1}
-    last = torch.zeros_like(live)
+    cont = 1.0 - is_terminal[:, 1:].float()  # (B, T-1): c_{t+1}
+    last = torch.zeros_like(cont)
     last[:, :-1] = is_first[:, 2:].float()  # s_{t+1} is the last step when s_{t+2} is a reset
-    lam = lambda_ * (1.0 - last)
-    returns, next_ret = [], boot[:, -1]
-    for t in reversed(range(T - 1)):
-        next_ret = reward[:, t + 1] + live[:, t] * (
-            (1 - lam[:, t]) * boot[:, t + 1] + lam[:, t] * next_ret)
-        returns.append(next_ret)
-    return torch.stack(returns[::-1], 1), 1.0 - is_first[:, 1:].float()
+    # lambda_return's recursion with the imagined returns as its values and l_{t+1} per step
+    returns = lambda_return(reward[:, 1:], cont, boot, discount, lambda_ * (1.0 - last))
+    return returns, 1.0 - is_first[:, 1:].float()
 
 
 def lambda_return(reward: torch.Tensor, cont: torch.Tensor, value: torch.Tensor,
@@ -113,7 +112,8 @@ def lambda_return(reward: torch.Tensor, cont: torch.Tensor, value: torch.Tensor,
     """Bootstrapped lambda-returns of an imagined trajectory, computed backwards.
 
     ``reward[:, t]`` and ``cont[:, t]`` belong to the state reached after step t (s_{t+1});
-    ``value[:, t]`` is v(s_t) for t = 0..H.
+    ``value[:, t]`` is v(s_t) for t = 0..H. ``lambda_``: a number, or ``(N, H)`` (one per step,
+    as ``replay_return`` needs).
 
     Shapes: reward, cont ``(N, H)``; value ``(N, H+1)`` -> returns ``(N, H)`` for s_0..s_{H-1}.
 
@@ -124,9 +124,10 @@ def lambda_return(reward: torch.Tensor, cont: torch.Tensor, value: torch.Tensor,
         raise ValueError(f"value needs H+1 = {H + 1} steps, got {value.shape[1]}")
     returns, next_ret = [], value[:, -1]
     for t in reversed(range(H)):
+        lam = lambda_[:, t] if torch.is_tensor(lambda_) else lambda_
         # [DV3] R_t = r_{t+1} + gamma c_{t+1} ((1 - lambda) v_{t+1} + lambda R_{t+1})
         next_ret = reward[:, t] + discount * cont[:, t] * (
-            (1 - lambda_) * value[:, t + 1] + lambda_ * next_ret)
+            (1 - lam) * value[:, t + 1] + lam * next_ret)
         returns.append(next_ret)
     return torch.stack(returns[::-1], 1)
 

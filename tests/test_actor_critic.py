@@ -39,6 +39,8 @@ def test_replay_return_by_hand():
     assert ret[0, 1] == 2 + 0.5 * 30
     with pytest.raises(ValueError, match="at least 2 steps, got 1"):
         replay_return(*(torch.zeros(1, 1),) * 4, 0.5, 0.5)
+    with pytest.raises(ValueError, match="replay_value must be >= 0.*got -0.3"):
+        ActorCriticConfig(replay_value=-0.3)
 
 
 def test_lambda_limits():
