@@ -68,6 +68,8 @@ class WorldModelConfig:
     # ``reconstruction_error``); [DV3] False, the plain symlog squared error. The default agent
     # sets it.
     vector_scale: bool = False
+    # Terminal steps' continue loss times this (1 = [DV3]); see ``world_model_loss``.
+    terminal_weight: float = 1.0
     dynamics: str = "gru"  # the core: "gru" (RSSM, [DV3]) or "transformer" ([DwT], notebook 04)
 
     def __post_init__(self):
@@ -79,6 +81,9 @@ class WorldModelConfig:
         if not 0.0 <= self.pixel_offset <= 1.0:
             raise ValueError(f"WorldModelConfig.pixel_offset must be in [0, 1] (pixels are "
                              f"x / 255 - offset), got {self.pixel_offset}")
+        if self.terminal_weight < 1.0:
+            raise ValueError(f"WorldModelConfig.terminal_weight must be >= 1 (1 weighs terminal "
+                             f"steps like the others), got {self.terminal_weight}")
 
 
 class WorldModel(nn.Module):
@@ -184,9 +189,16 @@ def world_model_loss(model: WorldModel, obs, action, reward, is_first, is_termin
     terms["loss_image"] = weighted_mean(reconstruction_error(model, recon, x), seen)
     # [DV3 Eq. 9] reward: cross-entropy of the two-hot of symlog(r) under the predicted bins
     terms["loss_reward"] = twohot_loss(model.reward_head(feat), symlog(reward), model.bins).mean()
-    # continue: Bernoulli with target 1 - is_terminal
+    # continue: Bernoulli with target 1 - is_terminal. NOTE: with terminal_weight w > 1 a
+    # departure from [DV3], after [WM]'s code (doomrnn: the done loss weighted 1 + done * (10 - 1),
+    # then the mean over all steps): terminal steps are rare (CartPole: about 1 in 200), and under
+    # the plain mean the head learned the base rate, p(cont) 0.9-0.99 on its own replay's
+    # terminal frames, so dreams never ended where the real episode does.
     cont_logit = model.cont_head(feat).squeeze(-1).float()
-    terms["loss_cont"] = F.binary_cross_entropy_with_logits(cont_logit, 1.0 - is_terminal.float())
+    terminal = is_terminal.float()
+    terms["loss_cont"] = (F.binary_cross_entropy_with_logits(cont_logit, 1.0 - terminal,
+                                                             reduction="none")
+                          * (1.0 + (c.terminal_weight - 1.0) * terminal)).mean()
     # [DV3 Eq. 5] KL balancing with free bits
     loss_dyn, loss_rep = kl_balance(post.logits, prior.logits, c.free_nats)
     terms["loss_dyn"], terms["loss_rep"] = weighted_mean(loss_dyn, seen), weighted_mean(loss_rep,

@@ -184,3 +184,22 @@ def test_vector_scale_divides_each_coordinates_error_by_its_batch_variance():
     frames = torch.rand(2, 3, 1, 16, 16)
     assert torch.allclose(reconstruction_error(image, frames + 0.1, frames),
                           torch.full((2, 3), 0.5 * 0.01 * 256))
+
+
+def test_terminal_weight_scales_the_continue_loss_of_terminal_steps_only():
+    # With the head's output layer at zero every logit is 0 and every step's BCE is ln 2, so the
+    # mean over B * T = 10 steps with k terminal ones weighted w is ln 2 * (10 - k + w k) / 10.
+    batch = image_batch()
+    batch["is_terminal"][0, 2] = batch["is_terminal"][1, 4] = True  # k = 2
+    losses = []
+    for w in (1.0, 10.0):
+        torch.manual_seed(0)
+        config = WorldModelConfig(**{**TINY_WM.__dict__, "terminal_weight": w})
+        wm = WorldModel(config, (1, 16, 16), 3, TINY_RSSM)
+        torch.nn.init.zeros_(wm.cont_head.net[-1].weight)
+        torch.nn.init.zeros_(wm.cont_head.net[-1].bias)
+        losses.append(world_model_loss(wm, **batch)[1]["loss_cont"].item())
+    assert losses[0] == pytest.approx(np.log(2))  # w = 1 is the plain mean ([DV3])
+    assert losses[1] == pytest.approx(np.log(2) * (8 + 10 * 2) / 10)
+    with pytest.raises(ValueError, match="terminal_weight must be >= 1"):
+        WorldModelConfig(terminal_weight=0.5)
