@@ -1,6 +1,6 @@
 """Time one full Dreamer update (world model + actor + critic) in float32 and bf16, side by side.
 
-    python benchmarks/update.py [--updates 7] [--skip-large]
+    python benchmarks/update.py [--updates 7] [--skip-large] [--compile]
 
 Sizes, each measured in both precisions in one run on this machine (bf16 only where this CPU or
 GPU runs it; the column says what ``machine.precision("auto")`` picks here):
@@ -10,7 +10,10 @@ GPU runs it; the column says what ``machine.precision("auto")`` picks here):
   (batch 16x64, 32x32 latents, 256 units, CNN depth 16, horizon 15): 3.0-3.5 s per update at
   32x32 images and 4.0-5.0 s at 64x64 (figures from the issue tracker, not rerun here).
 
-Each part is timed call by call after a warm-up; the median is printed with the range. At the
+With ``--compile`` each precision gets a second column with the actor-critic's losses through
+``torch.compile`` (``Dreamer(compile=True)``), and the seconds its first update took (the compile,
+cold or from the on-disk cache, whichever this run found). Each part is timed call by call after a
+warm-up; the median is printed with the range. At the
 port's sizes it also prints the update's arithmetic (GFLOP of matrix products and convs, counted
 by ``torch.utils.flop_counter``) and the time that arithmetic alone takes at this machine's best
 matmul rate in each precision: a floor no implementation of the same update reaches here.
@@ -104,14 +107,20 @@ def precisions() -> list[str]:
     return ["float32"] + (["bfloat16"] if machine.bf16_speedup("cpu") > 0 else [])
 
 
-def report(label, config, obs_size, B, T, calls, rng, floor=False):
+def report(label, config, obs_size, B, T, calls, rng, floor=False, compile=False):
     batch = fake_batch(B, T, obs_size, 3, rng)
     obs = spaces.Box(0, 255, (1, obs_size, obs_size), np.uint8)
-    results = {}
+    results, first = {}, {}
     for name in precisions():
-        torch.manual_seed(0)
-        agent = Dreamer(config, obs, spaces.Discrete(3), precision=name)
-        results[name] = time_parts(agent, batch, calls)
+        for comp in (False, True) if compile else (False,):
+            torch.manual_seed(0)
+            agent = Dreamer(config, obs, spaces.Discrete(3), precision=name, compile=comp)
+            key = name + (" compiled" if comp else "")
+            if comp:  # the first update compiles: timed on its own
+                t0 = time.perf_counter()
+                agent.train_step(batch)
+                first[key] = time.perf_counter() - t0
+            results[key] = time_parts(agent, batch, calls)
     names = list(results)
     rows, width = B * T, config.actor_critic.units
     speedup = machine.bf16_speedup("cpu", rows, width)
@@ -126,13 +135,20 @@ def report(label, config, obs_size, B, T, calls, rng, floor=False):
             cells.append(f"{statistics.median(t):7.3f} [{min(t):.3f}-{max(t):.3f}]")
         print(f"  {part:14s}" + "".join(f"{c:>24s}" for c in cells))
     full = {n: statistics.median(results[n]["full update"]) for n in names}
-    if len(names) == 2:
+    if "bfloat16" in full:
         print(f"  bf16 / fp32 full update: {full['float32'] / full['bfloat16']:.2f}x faster")
+    for key, seconds in first.items():
+        plain = key.removesuffix(" compiled")
+        saved = full[plain] - full[key]
+        pays = f"it pays after {seconds / saved:.0f} updates" if saved > 0 else "it never pays"
+        print(f"  {key}: {full[plain] / full[key]:.2f}x faster than {plain}; its first update "
+              f"(the compile) took {seconds:.1f} s: {pays}")
     if floor:
-        flops = update_flops(agent, batch)
+        torch.manual_seed(0)  # a plain agent: the flop counter does not see into compiled code
+        flops = update_flops(Dreamer(config, obs, spaces.Discrete(3), compile=False), batch)
         print(f"  arithmetic: {flops / 1e9:.0f} GFLOP per update")
         for n in names:
-            rate = matmul_rate(getattr(torch, n))
+            rate = matmul_rate(getattr(torch, n.removesuffix(" compiled")))
             print(f"  {n:9s} floor at {rate / 1e9:5.0f} GFLOP/s (2048^3 matmul here): "
                   f"{flops / rate:.2f} s; the update is {full[n] / (flops / rate):.1f}x that")
     return full
@@ -142,18 +158,20 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--updates", type=int, default=7, help="timed calls per part")
     parser.add_argument("--skip-large", action="store_true", help="only the small sizes")
+    parser.add_argument("--compile", action="store_true",
+                        help="also time the actor-critic's losses through torch.compile")
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
           f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     config, run = presets.small().dreamer_for("minidreamer/Catch-v0")
     report("small preset (Catch agent)", config, run.size, run.batch_size, run.seq_len,
-           args.updates, rng)
+           args.updates, rng, compile=args.compile)
     if args.skip_large:
         return
     for size, theirs in [(32, "3.0-3.5 s"), (64, "4.0-5.0 s")]:
         full = report("port sizes", PORT, size, 16, 64, max(3, args.updates // 2), rng,
-                      floor=True)
+                      floor=True, compile=args.compile)
         print(f"  the port at these sizes: {theirs} per update (minidreamer: "
               + ", ".join(f"{n} {t:.2f} s" for n, t in full.items()) + ")")
 

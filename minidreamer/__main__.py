@@ -27,7 +27,7 @@ import threading
 
 
 def add_preset(parser: argparse.ArgumentParser) -> None:
-    """The ``--preset`` and ``--precision`` flags every training command shares.
+    """The ``--preset``, ``--precision`` and ``--compile`` flags every training command shares.
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
@@ -36,6 +36,9 @@ def add_preset(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--precision", default=None, help="float32, bfloat16 or auto: what the "
                         "updates compute in (default: $MINIDREAMER_PRECISION, else auto: bf16 "
                         "where this machine is measurably faster at it)")
+    parser.add_argument("--compile", action="store_true", help="run the actor-critic's losses "
+                        "through torch.compile (needs a C++ compiler; compiles for up to a minute "
+                        "or two; on a 2-core CPU faster only with one thread: see machine.py)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -339,6 +342,8 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "precision", None) is not None:  # every loop reads it (machine.precision)
         from minidreamer.machine import PRECISION_VAR, check_precision
         os.environ[PRECISION_VAR] = check_precision(args.precision, " (--precision)")
+    if getattr(args, "compile", False):  # Dreamer reads it (machine.compile_enabled)
+        os.environ["MINIDREAMER_COMPILE"] = "1"
     if args.command in ("worldmodels", "blackouts", "ablations", "suite"):
         command = {"worldmodels": worldmodels, "blackouts": blackouts, "ablations": ablations,
                    "suite": suite}

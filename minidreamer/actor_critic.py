@@ -31,8 +31,8 @@ import torch
 from torch import nn
 
 from minidreamer import machine
-from minidreamer.distributions import OneHotCategorical, symlog, twohot_bins, twohot_loss
-from minidreamer.distributions import twohot_mean
+from minidreamer.distributions import BoundedNormal, OneHotCategorical, symlog, twohot_bins
+from minidreamer.distributions import twohot_loss, twohot_mean
 from minidreamer.nn import MLP, one_hot_features
 
 
@@ -161,30 +161,6 @@ class ReturnNorm(nn.Module):
         return self.range.clamp(min=1.0)
 
 
-class BoundedNormal:
-    """A Normal with mean in [-1, 1] (tanh) and std in [min_std, max_std]; samples are clipped.
-
-    Introduced in: notebooks/03_dreamer.ipynb
-    """
-
-    def __init__(self, mean: torch.Tensor, std: torch.Tensor):
-        self.dist = torch.distributions.Normal(mean, std)
-        self.mean = mean
-
-    def sample(self) -> torch.Tensor:
-        x = self.dist.rsample()  # reparameterised: gradients reach mean and std
-        return x + (x.clamp(-1, 1) - x).detach()  # clip forward, pass gradients straight through
-
-    def mode(self) -> torch.Tensor:
-        return self.mean
-
-    def log_prob(self, x: torch.Tensor) -> torch.Tensor:
-        return self.dist.log_prob(x).sum(-1)
-
-    def entropy(self) -> torch.Tensor:
-        return self.dist.entropy().sum(-1)
-
-
 class Actor(nn.Module):
     """pi(a | s) from model features: a unimixed one-hot categorical, or a bounded Normal.
 
@@ -269,6 +245,15 @@ class ActorCritic(nn.Module):
                                           fused=True)
         self.critic_opt = torch.optim.Adam(self.critic.net.parameters(), config.critic_lr,
                                            eps=1e-5, fused=True)
+        self.compiled_losses = None  # or ``losses`` compiled (use_compiled)
+
+    def use_compiled(self, on: bool = True):
+        """Run ``losses`` (the dream included) through ``torch.compile`` in ``update``, or not.
+        Discrete actors only: the continuous one's loss reaches the critic's parameters (through
+        the values its returns bootstrap from), so ``update``'s one pass would train them on it."""
+        if on and not self.discrete:
+            raise ValueError("use_compiled: only a discrete actor's losses can be compiled")
+        self.compiled_losses = machine.compiled(self.losses) if on else None
 
     def policy(self, state, greedy: bool = False) -> torch.Tensor:
         """An action for each state: sampled, or the mode with ``greedy``."""
@@ -304,10 +289,20 @@ class ActorCritic(nn.Module):
         ``(N,)``: 0 where the start state is terminal.
         """
         with machine.autocast(dtype, start_cont.device):
-            actor_loss, critic_loss, metrics = self.losses(world_model, start, start_cont, dtype,
-                                                           replay)
-        self._step(self.actor_opt, actor_loss, self.actor.parameters())
-        self._step(self.critic_opt, critic_loss, self.critic.net.parameters())
+            losses = self.compiled_losses or self.losses
+            actor_loss, critic_loss, metrics = losses(world_model, start, start_cont, dtype,
+                                                      replay)
+        if self.compiled_losses is None:
+            self._step(self.actor_opt, actor_loss, self.actor.parameters())
+            self._step(self.critic_opt, critic_loss, self.critic.net.parameters())
+        else:  # compiled: both losses come out of one graph, which one backward pass frees; the
+            # discrete actor's loss and the critic's share no parameter (the dream ran without
+            # autograd), so one pass over their sum gives each its own gradient
+            self.actor_opt.zero_grad(set_to_none=True)
+            self.critic_opt.zero_grad(set_to_none=True)
+            (actor_loss + critic_loss).backward()
+            self._step(self.actor_opt, None, self.actor.parameters())
+            self._step(self.critic_opt, None, self.critic.net.parameters())
         self.critic.update_slow()
         return metrics
 
@@ -384,8 +379,9 @@ class ActorCritic(nn.Module):
             "return_scale": scale.detach(), "imagined_reward": reward.mean().detach(),
             **metrics}
 
-    def _step(self, opt, loss, params):
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
+    def _step(self, opt, loss, params, retain_graph: bool = False):
+        if loss is not None:  # None: the gradients are there already
+            opt.zero_grad(set_to_none=True)
+            loss.backward(retain_graph=retain_graph)
         torch.nn.utils.clip_grad_norm_(list(params), self.config.grad_clip)
         opt.step()

@@ -24,7 +24,7 @@ any frame side               ``ResizeObservation`` to ``size`` (default: the all
 frames, then                 ``ChannelsFirst``: ``(C, size, size)``, as the encoder reads them
 a 1-d ``Box`` of vectors     ``DtypeObservation`` to ``float32`` where it is another dtype
 a 1-d ``Box`` of actions     ``RescaleAction`` to [-1, 1] where its bounds are others: the actor's
-                             actions are a tanh mean in [-1, 1] (``actor_critic.BoundedNormal``)
+                             actions are a tanh mean in [-1, 1] (``distributions.BoundedNormal``)
 ``action_repeat`` k > 1      ``RepeatAction`` (rewards summed over the k steps)
 ===========================  ===================================================================
 

@@ -78,7 +78,8 @@ class Dreamer(torch.nn.Module):
     """
 
     def __init__(self, config: AgentConfig, observation_space: spaces.Space,
-                 action_space: spaces.Space, precision: str | None = None):
+                 action_space: spaces.Space, precision: str | None = None,
+                 compile: bool | None = None):
         super().__init__()
         check_spaces(observation_space, action_space)
         self.config, self.action_space = config, action_space
@@ -96,6 +97,11 @@ class Dreamer(torch.nn.Module):
         self.wm_opt = torch.optim.Adam(world_model_groups(self.world_model), config.world_model.lr,
                                        eps=1e-8, fused=True)  # fused: see ActorCritic
         self.state, self.prev_action = None, None
+        # compile: the actor-critic's losses through torch.compile (None: $MINIDREAMER_COMPILE,
+        # else off), for discrete actions (ActorCritic.use_compiled); not part of the config
+        # either. See machine.py.
+        if machine.compile_enabled(compile) and self.discrete:
+            self.actor_critic.use_compiled()
 
     @property
     def device(self) -> torch.device:

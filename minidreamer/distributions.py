@@ -242,6 +242,30 @@ class OneHotCategorical:
         return -(self.probs * self.logits).sum(-1)
 
 
+class BoundedNormal:
+    """A Normal with mean in [-1, 1] (tanh) and std in [min_std, max_std]; samples are clipped.
+
+    Introduced in: notebooks/03_dreamer.ipynb
+    """
+
+    def __init__(self, mean: torch.Tensor, std: torch.Tensor):
+        self.dist = torch.distributions.Normal(mean, std)
+        self.mean = mean
+
+    def sample(self) -> torch.Tensor:
+        x = self.dist.rsample()  # reparameterised: gradients reach mean and std
+        return x + (x.clamp(-1, 1) - x).detach()  # clip forward, pass gradients straight through
+
+    def mode(self) -> torch.Tensor:
+        return self.mean
+
+    def log_prob(self, x: torch.Tensor) -> torch.Tensor:
+        return self.dist.log_prob(x).sum(-1)
+
+    def entropy(self) -> torch.Tensor:
+        return self.dist.entropy().sum(-1)
+
+
 def categorical_kl(lhs_logits: torch.Tensor, rhs_logits: torch.Tensor) -> torch.Tensor:
     """``KL[lhs || rhs]`` of ``S`` independent categoricals, summed over the variables.
 

@@ -5,6 +5,8 @@ presets both import it, and imports keep running one way):
 
 * ``device()``: CUDA when PyTorch sees a GPU, else the CPU; ``MINIDREAMER_DEVICE`` overrides.
 * ``precision()``: ``float32``, ``bfloat16`` or ``auto``; ``MINIDREAMER_PRECISION`` overrides.
+* ``compile_enabled()``: whether the actor-critic's losses run through ``torch.compile``; off
+  unless ``MINIDREAMER_COMPILE=1`` (or ``--compile``): it was slower here, see below.
 
 **bfloat16** keeps float32's 8 exponent bits and drops 16 of its 23 mantissa bits: the same range
 (no loss scaling needed, unlike float16), about 3 significant digits. Many CPUs have units that
@@ -20,6 +22,17 @@ vanish), the matrix products and convolutions run in bf16, and the numerically d
 are computed in float32 where they happen (the module that does each says so with
 ``NOTE(precision)``): log-softmax and the KL, the two-hot losses, the categorical sampling, the
 lambda-returns and their percentiles, the MDN's log-likelihood and sampling.
+
+**torch.compile** traces a function once and fuses its many small operations into a few
+generated kernels (on the CPU, C++ built by the machine's compiler). ``compile_enabled`` puts the
+actor-critic's losses, the dream included, through it (discrete actors; ``ActorCritic.
+use_compiled``). On a 2-core Xeon (2026-12-17) it paid only in one thread: the ``small``
+agent's full update 1.14-1.20x faster (two runs of 15 updates, alternating with the plain path),
+with both threads 0.98-1.02x, and at the port's sizes (``benchmarks/update.py --compile``) 0.67x
+in float32 and 0.60x in bf16. Its first update compiles (there 50-90 s with nothing cached,
+11-15 s once the kernels are cached in ``/tmp/torchinductor_$USER``), and its random draws differ
+from the plain path's, so a compiled run does not repeat an uncompiled one exactly. So it is off
+unless asked.
 
 References:
     [BF16] Kalamkar et al., "A Study of BFLOAT16 for Deep Learning Training", arXiv:1905.12322.
@@ -38,6 +51,7 @@ import torch
 
 PRECISIONS = ("float32", "bfloat16", "auto")
 DEVICE_VAR, PRECISION_VAR = "MINIDREAMER_DEVICE", "MINIDREAMER_PRECISION"
+COMPILE_VAR = "MINIDREAMER_COMPILE"
 # auto picks bf16 on a CPU only if its probe block trains at least this many times faster
 AUTO_MIN_SPEEDUP = 1.3
 
@@ -161,3 +175,33 @@ def describe(rows: int = 512, width: int = 512) -> str:
     """
     on = device()
     return f"device: {on} · precision: {dtype_name(precision(None, on, rows, width))}"
+
+
+def compile_enabled(flag: bool | None = None) -> bool:
+    """Whether to run the compiled paths: ``flag``, else ``MINIDREAMER_COMPILE`` (``1``/``on`` or
+    ``0``/``off``; unset: off).
+
+    Introduced in: notebooks/03_dreamer.ipynb
+    """
+    if flag is not None:
+        return bool(flag)
+    value = os.environ.get(COMPILE_VAR, "").strip().lower()
+    if value in ("", "0", "off", "false", "no"):
+        return False
+    if value in ("1", "on", "true", "yes"):
+        return True
+    raise ValueError(f"{COMPILE_VAR}={value!r} is not one of 1, on, true, yes, 0, off, false, no")
+
+
+def compiled(fn):
+    """``torch.compile(fn)``; on the CPU first checks that a C++ compiler is on the PATH (the
+    compiled kernels are C++), with a clear error instead of one at the first call.
+
+    Introduced in: notebooks/03_dreamer.ipynb
+    """
+    import shutil
+
+    if device().type == "cpu" and not any(shutil.which(cc) for cc in ("g++", "c++", "clang++")):
+        raise RuntimeError(f"torch.compile on the CPU needs a C++ compiler (g++ or clang++) on "
+                           f"the PATH; install one, or unset {COMPILE_VAR} / drop --compile")
+    return torch.compile(fn)

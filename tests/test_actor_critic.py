@@ -1,8 +1,9 @@
 import pytest
 import torch
 
-from minidreamer.actor_critic import (Actor, ActorCriticConfig, BoundedNormal, Critic, ReturnNorm,
+from minidreamer.actor_critic import (Actor, ActorCriticConfig, Critic, ReturnNorm,
                                       lambda_return, replay_return)
+from minidreamer.distributions import BoundedNormal
 
 
 def test_lambda_return_by_hand():

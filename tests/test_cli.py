@@ -111,6 +111,15 @@ def test_precision_flag_sets_every_loop_and_refuses_a_bad_name(monkeypatch, caps
     assert machine.precision() == torch.float32
 
 
+def test_compile_flag_turns_the_compiled_losses_on(monkeypatch):
+    from minidreamer import machine
+    from minidreamer.__main__ import main
+    monkeypatch.setenv(machine.COMPILE_VAR, "0")  # monkeypatch restores it afterwards
+    with pytest.raises(ValueError, match="nope/Env-v0"):  # the flag is applied before the env
+        main(["train", "--env", "nope/Env-v0", "--out", "x", "--compile"])
+    assert machine.compile_enabled() is True
+
+
 def test_sigterm_checkpoints_like_ctrl_c(tmp_path):
     """`kill` / `timeout` / a preemption: the run writes its checkpoint and replay, then ends."""
     import signal

@@ -11,7 +11,8 @@ from minidreamer.agent import Dreamer, load_checkpoint, save_checkpoint
 from minidreamer.distributions import OneHotCategorical
 from minidreamer.envs import make_env
 from minidreamer.replay import Replay, ReplayConfig
-from minidreamer.train import collect
+from minidreamer.train import batch_to_torch, collect
+from minidreamer.world_model import world_model_loss
 from tests.test_agent import TINY, catch_agent_and_replay
 
 
@@ -122,3 +123,60 @@ def test_the_auto_probe_leaves_the_global_random_stream_alone():
     torch.manual_seed(123)
     machine.bf16_speedup("cpu", 37, 24)  # a size no other test probes, so it really runs
     assert torch.equal(torch.rand(3), expected)
+
+
+def test_compile_is_off_unless_asked_and_a_bad_value_is_refused(monkeypatch):
+    monkeypatch.delenv(machine.COMPILE_VAR, raising=False)
+    assert machine.compile_enabled() is False
+    assert machine.compile_enabled(True) is True
+    monkeypatch.setenv(machine.COMPILE_VAR, "on")
+    assert machine.compile_enabled() is True and machine.compile_enabled(False) is False
+    monkeypatch.setenv(machine.COMPILE_VAR, "maybe")
+    with pytest.raises(ValueError, match="MINIDREAMER_COMPILE='maybe'"):
+        machine.compile_enabled()
+
+
+def test_compile_without_a_cxx_compiler_says_so(monkeypatch):
+    import shutil
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    with pytest.raises(RuntimeError, match="needs a C\\+\\+ compiler"):
+        machine.compiled(lambda x: x)
+
+
+def test_the_compiled_update_equals_the_plain_one_and_continuous_actors_stay_plain():
+    # The compiled graph draws its random numbers with its own generator unless told to call
+    # the plain ones (fallback_random): with it, both paths dream the same dream, and what may
+    # differ is the order of float32 additions in fused kernels (~1e-7 relative per sum), so the
+    # losses and the gradients (left in .grad by the update) agree to 1e-4 relative.
+    import torch._inductor.config as inductor
+    env = make_env("minidreamer/Catch-v0", size=16, height=6)
+    replay = Replay(ReplayConfig(capacity=1000))
+    collect(env, replay, 120, seed=0, progress=False)
+    data = batch_to_torch(replay.sample(4, 8, np.random.default_rng(0)))
+    results = []
+    with inductor.patch(fallback_random=True):
+        for compile in (False, True):
+            torch.manual_seed(0)
+            agent = Dreamer(TINY, env.observation_space, env.action_space, precision="float32",
+                            compile=compile)
+            _, _, post = world_model_loss(agent.world_model, **data)
+            start = post.map(lambda x: x.detach().flatten(0, 1))
+            torch.manual_seed(1)
+            metrics = agent.actor_critic.update(agent.world_model, start,
+                                                torch.ones(len(start.deter)))
+            results.append((metrics, [p.grad for p in agent.actor_critic.parameters()]))
+    (m0, p0), (m1, p1) = results
+    assert agent.actor_critic.compiled_losses is not None  # it did compile
+    for key in ("actor_loss", "critic_loss", "return", "entropy"):
+        assert m1[key].item() == pytest.approx(m0[key].item(), rel=1e-4, abs=1e-6), key
+    assert sum(g is not None for g in p0) == len(p0) - len(list(agent.actor_critic.critic.slow
+                                                               .parameters()))  # all but slow's
+    for a, b in zip(p0, p1):
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert torch.allclose(a, b, rtol=1e-4, atol=1e-7)
+    road = make_env("minidreamer/Road-v0", size=16)
+    plain = Dreamer(TINY, road.observation_space, road.action_space, compile=True)
+    assert plain.actor_critic.compiled_losses is None  # continuous: not compiled
+    with pytest.raises(ValueError, match="only a discrete actor"):
+        plain.actor_critic.use_compiled()
