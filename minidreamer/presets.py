@@ -188,9 +188,9 @@ def small() -> Preset:
     # more than 800 at 1e-3); entropy 3e-3 as in notebook 04 (100 sampled episodes after 8000
     # env steps: +0.84, vs +0.62 and +0.56 over two seeds at 3e-4, the actor's entropy stuck at
     # the floor for ~1500 steps; with today's agent, 3e-4 gave +1.00 / +1.00 / +0.98 on Catch, but
-    # Road 93 at seed 0 against 458-500: data/default_lead_small.csv, #20); and black pixels at 0
-    # with a decoder that starts flat (WorldModel explains why; the ball drawn after 225 / 275
-    # updates instead of 625 / 700).
+    # Road 93 / 500 / 211 against 458 / 500 / 500: data/default_lead_small.csv); and black pixels
+    # at 0 with a decoder that starts flat (WorldModel explains why; the ball drawn after 225 /
+    # 275 updates instead of 625 / 700).
     # Catch's fourth departure, horizon 10 (its episodes are 9 steps), is not general: on
     # Pendulum (seed 0, 20k env steps) the 10-step agent was at -726 after 4000 steps and -211
     # after 9000, the 15-step one at -443 and -123; so the default keeps [DV3]'s 15. A fourth
