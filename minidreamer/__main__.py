@@ -339,11 +339,11 @@ def main(argv: list[str] | None = None) -> int:
     if threading.current_thread() is threading.main_thread():  # only it may set handlers
         signal.signal(signal.SIGTERM, sigterm_as_interrupt)
     args = build_parser().parse_args(argv)
+    from minidreamer.machine import COMPILE_VAR, PRECISION_VAR, check_precision
     if getattr(args, "precision", None) is not None:  # every loop reads it (machine.precision)
-        from minidreamer.machine import PRECISION_VAR, check_precision
         os.environ[PRECISION_VAR] = check_precision(args.precision, " (--precision)")
     if getattr(args, "compile", False):  # Dreamer reads it (machine.compile_enabled)
-        os.environ["MINIDREAMER_COMPILE"] = "1"
+        os.environ[COMPILE_VAR] = "1"
     if args.command in ("worldmodels", "blackouts", "ablations", "suite"):
         command = {"worldmodels": worldmodels, "blackouts": blackouts, "ablations": ablations,
                    "suite": suite}

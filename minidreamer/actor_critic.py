@@ -379,9 +379,9 @@ class ActorCritic(nn.Module):
             "return_scale": scale.detach(), "imagined_reward": reward.mean().detach(),
             **metrics}
 
-    def _step(self, opt, loss, params, retain_graph: bool = False):
+    def _step(self, opt, loss, params):
         if loss is not None:  # None: the gradients are there already
             opt.zero_grad(set_to_none=True)
-            loss.backward(retain_graph=retain_graph)
+            loss.backward()
         torch.nn.utils.clip_grad_norm_(list(params), self.config.grad_clip)
         opt.step()
