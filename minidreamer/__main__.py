@@ -31,7 +31,7 @@ def add_preset(parser: argparse.ArgumentParser) -> None:
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
-    parser.add_argument("--preset", default=None, help="tiny, small or paper "
+    parser.add_argument("--preset", default=None, help="tiny, small, long or paper "
                         "(default: $MINIDREAMER_PRESET, else small)")
     parser.add_argument("--precision", default=None, help="float32, bfloat16 or auto: what the "
                         "updates compute in (default: $MINIDREAMER_PRECISION, else auto: bf16 "

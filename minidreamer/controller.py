@@ -23,6 +23,7 @@ Introduced in: notebooks/01_world_models.ipynb
 from __future__ import annotations
 
 import dataclasses
+import os
 from typing import Callable
 
 import numpy as np
@@ -106,6 +107,27 @@ def to_discrete(a: torch.Tensor) -> torch.Tensor:
     return index
 
 
+def _check_finite(scores: np.ndarray, gen: int):
+    if not np.all(np.isfinite(scores)):
+        raise FloatingPointError(
+            f"CMA-ES generation {gen}: fitness is not finite for candidates "
+            f"{np.flatnonzero(~np.isfinite(scores)).tolist()}; the dream model (M) probably "
+            "produced NaN latents: retrain M with a lower learning rate or check its loss")
+
+
+def _load_generations(path: str | None, shape: tuple[int, int]) -> dict:
+    """The scores and first candidates of the generations a resumable ``evolve`` has saved."""
+    if path is None or not os.path.exists(path):
+        return {"scores": [], "first": []}
+    with np.load(path) as f:
+        saved = {"scores": list(f["scores"]), "first": list(f["first"])}
+    if saved["scores"] and (saved["scores"][0].shape[0], saved["first"][0].shape[0]) != shape:
+        raise ValueError(f"{path} holds a CMA-ES run of {saved['scores'][0].shape[0]} candidates "
+                         f"x {saved['first'][0].shape[0]} parameters, not {shape[0]} x "
+                         f"{shape[1]}; delete it to start again")
+    return saved
+
+
 @dataclasses.dataclass
 class Evolution:
     """What ``evolve`` returns: the chosen parameters and the per-generation history.
@@ -119,13 +141,18 @@ class Evolution:
 
 
 def evolve(fitness: Callable[[np.ndarray, int, int], np.ndarray], num_params: int,
-           config: ControllerConfig, seed: int = 0, progress: bool = True) -> Evolution:
+           config: ControllerConfig, seed: int = 0, progress: bool = True,
+           resume: str | None = None) -> Evolution:
     """CMA-ES over controller parameters; ``fitness(P x num_params, dreams, seed) -> (P,)``.
 
     Higher fitness is better (pycma minimises, so it is told ``-fitness``). After the last
     generation, the final CMA mean and the best candidate of each of the last generations are
     re-scored on ``final_dreams`` fresh dreams and the best of them is kept: a single lucky
     16-dream score does not pick the controller.
+
+    ``resume``: a file where every generation's scores are saved as it ends. A run started
+    again with the same file replays them (pycma, seeded, asks for the same candidates, and is
+    told the saved scores without a dream) and goes on from the first generation not scored.
 
     Introduced in: notebooks/01_world_models.ipynb
     """
@@ -135,15 +162,23 @@ def evolve(fitness: Callable[[np.ndarray, int, int], np.ndarray], num_params: in
     es = cma.CMAEvolutionStrategy(np.zeros(num_params), config.sigma0,
                                   {"popsize": config.popsize, "seed": seed + 1, "verbose": -9})
     history, finalists = [], []
+    saved = _load_generations(resume, (config.popsize, num_params))
     bar = trange(config.generations, desc="CMA-ES in the dream", disable=not progress)
     for gen in bar:
         candidates = np.asarray(es.ask())  # (P, num_params)
-        scores = np.asarray(fitness(candidates, config.dreams, seed * 100_003 + gen))
-        if not np.all(np.isfinite(scores)):
-            raise FloatingPointError(
-                f"CMA-ES generation {gen}: fitness is not finite for candidates "
-                f"{np.flatnonzero(~np.isfinite(scores)).tolist()}; the dream model (M) probably "
-                "produced NaN latents: retrain M with a lower learning rate or check its loss")
+        if gen < len(saved["scores"]):
+            scores = saved["scores"][gen]
+            if not np.array_equal(candidates[0], saved["first"][gen]):
+                raise RuntimeError(f"{resume}: CMA-ES asked for other candidates than the saved "
+                                   f"run at generation {gen}; delete the file to start again")
+        else:
+            scores = np.asarray(fitness(candidates, config.dreams, seed * 100_003 + gen))
+            _check_finite(scores, gen)
+            saved = {"scores": [*saved["scores"], scores], "first": [*saved["first"],
+                                                                      candidates[0]]}
+            if resume is not None:
+                np.savez(f"{resume}.tmp.npz", **saved)
+                os.replace(f"{resume}.tmp.npz", resume)
         es.tell(list(candidates), list(-scores))
         history.append({"generation": gen, "best": float(scores.max()),
                         "mean": float(scores.mean()), "worst": float(scores.min()),

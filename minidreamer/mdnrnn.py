@@ -52,9 +52,14 @@ class MDNRNNConfig:
     lr: float = 1e-3  # Adam; [WM code] 1e-3
     grad_clip: float = 1.0  # per-element gradient clip; [WM code] 1.0
     batch_size: int = 100  # sequences per update; [WM code] 100
-    # steps per sequence, from an episode's start. NOTE(vs paper): [WM code]'s Doom M trains on
-    # chunks of 500 of one stream, its LSTM state carried from chunk to chunk (1000 is CarRacing's)
-    seq_len: int = 1000
+    # steps per sequence; [WM code] Doom: 500 (rnn_train.py; its 1000 is CarRacing's)
+    seq_len: int = 500
+    # False: each sequence is an episode's first seq_len steps, later steps are never trained.
+    # True: every step is, in seq_len-step chunks; a chunk after an episode's first starts from
+    # the LSTM state reached over the steps before it, run without gradients. [WM code] carries
+    # the state from chunk to chunk of one stream of episodes instead (the same state, computed
+    # by older weights); here each update recomputes it.
+    chunked: bool = False
 
     def __post_init__(self):
         for name in ("hidden", "mixtures", "batch_size", "seq_len"):
@@ -155,18 +160,25 @@ class MDNRNNLoss:
 
 
 def mdnrnn_loss(model: MDNRNN, z: torch.Tensor, action: torch.Tensor, done: torch.Tensor,
-                mask: torch.Tensor | None = None) -> MDNRNNLoss:
-    """Teacher-forced [WM] loss over sequences that start at an episode's first step or within it.
+                mask: torch.Tensor | None = None, burn_in: int = 0) -> MDNRNNLoss:
+    """Teacher-forced [WM] loss over sequences that start at an episode's first step.
 
     ``done[b, t]`` says action t ended the episode; ``mask`` (default all ones) marks real steps,
-    so sequences padded after an episode's end cost nothing there.
+    so sequences padded after an episode's end cost nothing there. The first ``burn_in`` steps
+    only give the LSTM its state (no gradient, no loss): a chunk from inside an episode.
 
     Shapes: ``z (B, T, Z)``, ``action (B, T, A)``, ``done, mask (B, T)``.
 
     Introduced in: notebooks/01_world_models.ipynb
     """
+    state = None
+    if burn_in:
+        with torch.no_grad():
+            _, state = model(z[:, :burn_in], action[:, :burn_in])
+        z, action, done = z[:, burn_in:], action[:, burn_in:], done[:, burn_in:]
+        mask = None if mask is None else mask[:, burn_in:]
     mask = torch.ones_like(done, dtype=torch.float32) if mask is None else mask.float()
-    out, _ = model(z, action)
+    out, _ = model(z, action, state)
     # z_{t+1} is the target of step t; the last step has no next latent (and none after a death)
     step_mask = mask[:, 1:] * (1 - done[:, :-1].float())  # (B, T-1)
     nll = mdn_nll(MDNOutput(*(x[:, :-1] for x in out[:3]), out.done[:, :-1]), z[:, 1:])

@@ -1,9 +1,10 @@
 """Presets: one name picks every size and budget in the walkthrough.
 
-Every notebook runs under three presets, read from the environment variable ``MINIDREAMER_PRESET``:
+Every notebook runs under these presets, read from the environment variable ``MINIDREAMER_PRESET``:
 
     tiny   tests and CI: seconds per notebook, the same code paths at toy sizes
     small  the default: a learner's laptop CPU, about 30 minutes per notebook on 2 cores
+    long   small, but World Models (notebook 01) at a few hours on 2 cores: its shipped V and M
     paper  a GPU: the sizes the papers use
 
 A preset is a frozen dataclass. Later stages add their own module configs as fields (an
@@ -273,8 +274,10 @@ def paper() -> Preset:
     dreamer = {"*": DreamerRun(AgentConfig(), dataclasses.replace(run, size=None)),
                "minidreamer/*": DreamerRun(AgentConfig(), dataclasses.replace(run, size=64)),
                "ALE/*": DreamerRun(AgentConfig(), run)}
-    # [WM] Doom: 10,000 rollouts, z = 64, LSTM 512 with 5 Gaussians, CMA-ES 64 x 16 at tau 1.25.
-    worldmodels = WorldModelsRun(VAEConfig(), MDNRNNConfig(), ControllerConfig(generations=300))
+    # [WM] Doom: 10,000 rollouts, z = 64, LSTM 512 with 5 Gaussians, CMA-ES 64 x 16 at tau 1.25;
+    # [WM code] M: 24,380 updates of 100 x 500 steps covering whole episodes.
+    worldmodels = WorldModelsRun(VAEConfig(), MDNRNNConfig(chunked=True),
+                                 ControllerConfig(generations=300), rnn_steps=24_380)
     # [DwT]: 3 layers, 4 heads of 64, inner 1024 (TransformerConfig's defaults), M = 1 and 40
     transformer = TransformerRun(
         AgentConfig(), dataclasses.replace(run, num_envs=4, steps=100_000), heights=(5, 10, 20, 40),
@@ -289,7 +292,29 @@ def paper() -> Preset:
                   dreamer=dreamer, transformer=transformer, pacman=pacman)
 
 
-PRESETS = {"tiny": tiny, "small": small, "paper": paper}
+def long() -> Preset:
+    """``small`` everywhere but notebook 01: World Models at a few hours' budget on 2 CPU cores.
+
+    This is what the V and M shipped in ``data/worldmodels_long/`` were trained with (#21); a
+    learner's notebook loads them instead of waiting. The paper's sizes where they are affordable
+    (z = 64, V at full width, LSTM 512, CMA-ES 64 x 16), 1/5 of its data and less training:
+    NOTE(vs paper): 2000 rollouts, not 10,000 (3 M frames of 64x64x3 do not fit in a laptop's
+    memory); V 2 epochs at lr 1e-3 ([WM code]: 10 at 1e-4); M 4000 updates of 32 x 500
+    ([WM code]: 24,380 of 100 x 500); 100 generations ([WM code] README: 200 are enough).
+    M trains every step of each episode, in 500-step chunks whose LSTM state is carried over the
+    steps before them, as [WM code]'s M does (``MDNRNNConfig.chunked``).
+
+    Introduced in: notebooks/01_world_models.ipynb
+    """
+    worldmodels = WorldModelsRun(
+        VAEConfig(z_size=64, lr=1e-3),
+        MDNRNNConfig(hidden=512, batch_size=32, seq_len=500, chunked=True),
+        ControllerConfig(popsize=64, dreams=16, generations=100, temperature=1.15),
+        episodes=2000, vae_epochs=2.0, rnn_steps=4000)
+    return dataclasses.replace(small(), name="long", worldmodels=worldmodels)
+
+
+PRESETS = {"tiny": tiny, "small": small, "long": long, "paper": paper}
 
 
 def load_preset(name: str | None = None) -> Preset:

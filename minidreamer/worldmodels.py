@@ -54,7 +54,7 @@ class WorldModelsRun:
     controller: ControllerConfig
     episodes: int = 10_000  # random rollouts; [WM] 10,000
     vae_epochs: float = 10.0  # passes of V over all frames; [WM code] 10
-    rnn_steps: int = 4000  # M updates; [WM code] CarRacing's 4000; its Doom M: 24,380 (400 epochs)
+    rnn_steps: int = 4000  # M updates; [WM code] Doom: 24,380 (400 epochs; 4000 is CarRacing's)
     eval_episodes: int = 100  # real episodes per controller; [WM] 100
     max_steps: int = 2100  # real and dreamed episode cap; [WM code] 2100
     env_id: str = "VizdoomTakeCover-v1"
@@ -183,9 +183,12 @@ def _checkpoint_config(path: str, config, what: str) -> dict | None:
 
 
 def _train(model, config, steps: int, batch_fn, loss_fn, path: str, desc: str,
-           progress: bool, clip: float | None = None, precision: str | None = None) -> list[dict]:
+           progress: bool, clip: float | None = None, precision: str | None = None,
+           generator: torch.Generator | None = None) -> list[dict]:
     """Adam for ``steps`` updates with checkpoint-and-resume; returns the loss history.
 
+    The checkpoint holds torch's global random state and ``generator``'s (what ``batch_fn``
+    draws with), so a resumed run draws what the uninterrupted one would have.
     ``precision``: ``machine.precision``'s name (None: ``$MINIDREAMER_PRECISION``, else auto);
     bf16 runs the forward passes under autocast, the weights and Adam stay float32."""
     from tqdm.auto import trange
@@ -200,15 +203,27 @@ def _train(model, config, steps: int, batch_fn, loss_fn, path: str, desc: str,
         opt.load_state_dict(saved["opt"])
         history, done = [dict(zip(saved["keys"], row)) for row in saved["history"].tolist()], \
             int(saved["steps"])
+        if "rng" in saved:  # checkpoints before the random states were saved resume without
+            torch.set_rng_state(saved["rng"])
+            if generator is not None:
+                generator.set_state(saved["generator"])
 
     def save():
         keys = list(history[0]) if history else []
         data = {"config": dataclasses.asdict(config), "model": model.state_dict(),
                 "opt": opt.state_dict(), "steps": len(history), "keys": keys,
-                "history": torch.tensor([[h[k] for k in keys] for h in history])}
+                "history": torch.tensor([[h[k] for k in keys] for h in history]),
+                "rng": rng[0]}
+        if generator is not None:
+            data["generator"] = rng[1]
+        os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
         torch.save(data, f"{path}.tmp")
         os.replace(f"{path}.tmp", path)
 
+    def snapshot():
+        return torch.get_rng_state(), None if generator is None else generator.get_state()
+
+    rng = snapshot()
     try:
         for step in trange(done, steps, desc=desc, disable=not progress, initial=done,
                            total=steps):
@@ -223,6 +238,7 @@ def _train(model, config, steps: int, batch_fn, loss_fn, path: str, desc: str,
                 torch.nn.utils.clip_grad_value_(model.parameters(), clip)
             opt.step()
             history.append({k: float(v.detach()) for k, v in vars(terms).items()})
+            rng = snapshot()  # the random state after the last finished update
             if (step + 1) % 500 == 0:
                 save()
     finally:  # an interrupt or a crash keeps every finished update
@@ -279,15 +295,25 @@ def sequence_batch(data: dict, latents: dict, config: MDNRNNConfig, g: torch.Gen
     Every sequence starts where its episode starts, because what kills the player is not in
     one frame: Take Cover's health falls with each hit, and only an LSTM that has seen the whole
     episode from its start can count the hits. Shorter episodes are padded and masked, and the
-    batch is cut to its longest episode. Shapes: ``z (B, T, Z)``, ``action (B, T, 3)``,
-    ``done, mask (B, T)``.
+    batch is cut to its longest episode. With ``config.chunked`` the batch is chunk k of B
+    episodes (k drawn so that every chunk of the data is as likely), steps [0, (k+1) T), and its
+    first k T steps are the burn-in that only sets the LSTM's state. Shapes: ``z (B, k T + T',
+    Z)``, ``action (B, ., 3)``, ``done, mask (B, .)``; then ``burn_in`` = k T, an int.
 
     Introduced in: notebooks/01_world_models.ipynb
     """
-    B = config.batch_size
+    B, L = config.batch_size, config.seq_len
     lengths = torch.as_tensor(data["lengths"])
-    episode = torch.randint(len(lengths), (B,), generator=g)
-    T = int(min(config.seq_len, lengths[episode].max()))
+    k = 0
+    if config.chunked:  # chunk k of an episode exists where its length > k L
+        chunks = (lengths + L - 1) // L  # (N,)
+        per_k = torch.bincount(chunks - 1).flip(0).cumsum(0).flip(0)  # episodes with chunk k
+        k = int(torch.multinomial(per_k.float(), 1, generator=g))
+        long_enough = torch.nonzero(chunks > k)[:, 0]
+        episode = long_enough[torch.randint(len(long_enough), (B,), generator=g)]
+    else:
+        episode = torch.randint(len(lengths), (B,), generator=g)
+    T = int(min((k + 1) * L, lengths[episode].max()))
     start = torch.as_tensor(data["starts"])[episode]  # (B,)
     idx = start[:, None] + torch.arange(T)  # (B, T)
     end = start + lengths[episode]  # (B,)
@@ -296,7 +322,7 @@ def sequence_batch(data: dict, latents: dict, config: MDNRNNConfig, g: torch.Gen
     mu, logvar = torch.from_numpy(latents["mu"])[idx], torch.from_numpy(latents["logvar"])[idx]
     action = one_hot(torch.from_numpy(data["action"].astype(np.int64))[idx].reshape(-1))
     done = torch.from_numpy(data["done"])[idx] & mask
-    return sample_latent(mu, logvar, g), action.reshape(B, T, -1), done, mask
+    return sample_latent(mu, logvar, g), action.reshape(B, T, -1), done, mask, k * L
 
 
 def train_mdnrnn(run: WorldModelsRun, out: str, data: dict, latents: dict, seed: int = 0,
@@ -313,7 +339,7 @@ def train_mdnrnn(run: WorldModelsRun, out: str, data: dict, latents: dict, seed:
     history = _train(model, run.rnn, run.rnn_steps,
                      lambda step: sequence_batch(data, latents, run.rnn, g), mdnrnn_loss,
                      os.path.join(out, "mdnrnn.pt"), "train M", progress, run.rnn.grad_clip,
-                     precision)
+                     precision, g)
     return model.eval(), history
 
 
@@ -363,8 +389,10 @@ def evolve_and_score(run: WorldModelsRun, out: str, vae: VAE, rnn: MDNRNN,
         return dict(np.load(path))
     config = dataclasses.replace(config, max_steps=run.max_steps)
     t0 = time.time()
+    generations = path.replace(".npz", ".generations.npz")  # a stopped CMA-ES resumes from it
     ev = evolve(lambda p, n, s: dream_returns(rnn, config, p, n, starts, s).mean(1),
-                input_size(config, run.vae.z_size, run.rnn.hidden) + 1, config, seed, progress)
+                input_size(config, run.vae.z_size, run.rnn.hidden) + 1, config, seed, progress,
+                resume=generations)
     t1 = time.time()
     dream = dream_returns(rnn, config, ev.params[None], run.eval_episodes, starts, seed + 7)[0]
     real = score_real(run, vae, rnn, config, ev.params, run.eval_episodes, 10_000 + seed,
@@ -374,6 +402,7 @@ def evolve_and_score(run: WorldModelsRun, out: str, vae: VAE, rnn: MDNRNN,
               "history": np.array([[h[k] for k in keys] for h in ev.history]),
               "evolve_s": t1 - t0, "real_s": time.time() - t1}
     _save(path, **result)
+    os.remove(generations)
     return result
 
 

@@ -11,7 +11,7 @@ def test_default_is_small(monkeypatch):
     assert presets.load_preset().name == "small"
 
 
-@pytest.mark.parametrize("name", ["tiny", "small", "paper"])
+@pytest.mark.parametrize("name", ["tiny", "small", "long", "paper"])
 def test_env_var_picks_preset(monkeypatch, name):
     monkeypatch.setenv("MINIDREAMER_PRESET", name)
     assert presets.load_preset().name == name
@@ -19,7 +19,7 @@ def test_env_var_picks_preset(monkeypatch, name):
 
 def test_unknown_preset_lists_valid_ones(monkeypatch):
     monkeypatch.setenv("MINIDREAMER_PRESET", "huge")
-    with pytest.raises(ValueError, match=r"'huge'.*MINIDREAMER_PRESET.*tiny, small, paper"):
+    with pytest.raises(ValueError, match=r"'huge'.*MINIDREAMER_PRESET.*tiny, small, long, paper"):
         presets.load_preset()
     with pytest.raises(ValueError, match="'Small'"):
         presets.load_preset("Small")

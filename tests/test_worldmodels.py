@@ -114,6 +114,36 @@ def test_cma_es_finds_the_optimum_of_a_quadratic():
     assert ev.history[-1]["best"] > ev.history[0]["best"]
 
 
+def test_stopped_cma_es_resumes_as_if_never_stopped(tmp_path):
+    target = np.array([0.5, -0.3, 0.2, 0.1])
+    config = ControllerConfig(popsize=6, generations=8, sigma0=0.3, final_dreams=1)
+    calls = []
+
+    def fitness(p, n, seed):  # noisy through its seed, as the dreams are
+        calls.append(seed)
+        return -((p - target) ** 2).sum(1) + np.random.default_rng(seed).normal(0, 0.01, len(p))
+
+    def stop_at_gen_5(p, n, seed):
+        if len(calls) == 5:
+            raise KeyboardInterrupt
+        return fitness(p, n, seed)
+
+    whole = evolve(fitness, 4, config, seed=3, progress=False)
+    calls.clear()
+    path = str(tmp_path / "gens.npz")
+    with pytest.raises(KeyboardInterrupt):
+        evolve(stop_at_gen_5, 4, config, seed=3, progress=False, resume=path)
+    calls.clear()
+    resumed = evolve(fitness, 4, config, seed=3, progress=False, resume=path)
+    assert len(calls) == 8 - 5 + 1  # generations 5-7 and the final re-scoring: 0-4 replayed
+    np.testing.assert_array_equal(resumed.params, whole.params)
+    assert resumed.history == whole.history
+    with pytest.raises(ValueError, match="6 candidates x 4 parameters, not 6 x 5"):
+        evolve(fitness, 5, config, seed=3, progress=False, resume=path)
+    with pytest.raises(RuntimeError, match="other candidates"):
+        evolve(fitness, 4, config, seed=4, progress=False, resume=path)
+
+
 def test_nan_fitness_stops_with_a_message():
     config = ControllerConfig(popsize=4, generations=2)
     with pytest.raises(FloatingPointError, match="not finite"):
@@ -186,6 +216,10 @@ def test_training_resumes_and_refuses_another_config(tmp_path):
     _, longer = W.train_vae(dataclasses.replace(run, vae_epochs=3.0), str(tmp_path), data,
                             progress=False)
     assert len(longer) > len(first) and longer[:len(first)] == first
+    # and exactly as one uninterrupted run: the random state was saved with the checkpoint
+    _, whole = W.train_vae(dataclasses.replace(run, vae_epochs=3.0), str(tmp_path / "whole"),
+                           data, progress=False)
+    assert whole == longer
     other = dataclasses.replace(run, vae=dataclasses.replace(run.vae, z_size=5))
     with pytest.raises(ValueError, match="z_size: 8 -> 5"):
         W.train_vae(other, str(tmp_path), data, progress=False)
@@ -204,3 +238,79 @@ def test_batched_real_scoring_matches_the_one_env_loop():
     single = play(env, config, params, 3, run.vae.z_size, seed=5, progress=False)
     np.testing.assert_array_equal(batched, single)
     assert batched.max() < run.max_steps and len(set(batched)) > 1  # real deaths, not the cap
+
+
+def fake_rollouts(lengths, z_size=4, seed=0):
+    """Recorded episodes of the given lengths with latents; logvar so low that z = mu."""
+    g = np.random.default_rng(seed)
+    n = sum(lengths)
+    done = np.zeros(n, bool)
+    done[np.cumsum(lengths) - 1] = True
+    data = {"lengths": np.array(lengths), "starts": np.concatenate([[0], np.cumsum(lengths)[:-1]]),
+            "action": g.integers(0, 3, n).astype(np.int8), "done": done}
+    latents = {"mu": g.normal(size=(n, z_size)).astype(np.float32),
+               "logvar": np.full((n, z_size), -40.0, np.float32)}
+    return data, latents
+
+
+def test_chunked_batches_draw_every_chunk_alike_and_carry_its_episode():
+    data, latents = fake_rollouts([3, 10, 25])  # chunks of 4 steps: 1 + 3 + 7 = 11
+    config = MDNRNNConfig(hidden=8, batch_size=2, seq_len=4, chunked=True)
+    g = torch.Generator().manual_seed(0)
+    counts, draws = np.zeros(7), 3000
+    for _ in range(draws):
+        z, action, done, mask, burn_in = W.sequence_batch(data, latents, config, g)
+        k = burn_in // 4
+        assert burn_in == 4 * k and z.shape[1] <= burn_in + 4 and action.shape[:2] == z.shape[:2]
+        assert mask[:, :burn_in].all()  # each row's episode is longer than the burn-in
+        for b in range(2):  # the row is one episode from its first step, done at its last
+            episode = int(np.argmin(np.abs(latents["mu"][data["starts"]] - z[b, 0].numpy())
+                                    .sum(1)))
+            n = int(mask[b].sum())
+            start = data["starts"][episode]
+            np.testing.assert_allclose(z[b, :n].numpy(), latents["mu"][start:start + n],
+                                       atol=1e-5)
+            assert done[b].sum() == (n == data["lengths"][episode])
+        counts[k] += 1
+    # chunk k is in 3, 2, 2, 1, 1, 1, 1 episodes: every chunk is drawn alike (1 sd ~ 0.008)
+    expected = np.array([3, 2, 2, 1, 1, 1, 1]) / 11
+    assert np.abs(counts / draws - expected).max() < 0.04
+
+
+def test_burn_in_starts_the_chunk_from_the_state_of_the_steps_before_it():
+    torch.manual_seed(0)
+    model = MDNRNN(MDNRNNConfig(hidden=8, mixtures=2), 4, 3)
+    z, action = torch.randn(2, 9, 4), torch.eye(3)[torch.randint(0, 3, (2, 9))]
+    done = torch.zeros(2, 9, dtype=torch.bool)
+    done[:, -1] = True
+    _, state = model(z[:, :5], action[:, :5])
+
+    class FromState(torch.nn.Module):  # the same M, but started from the burned-in state
+        config = model.config
+
+        def forward(self, z, action, _=None):
+            return model(z, action, state)
+
+    chunk = mdnrnn_loss(model, z, action, done, burn_in=5)
+    torch.testing.assert_close(chunk.loss, mdnrnn_loss(FromState(), z[:, 5:], action[:, 5:],
+                                                       done[:, 5:]).loss)
+    zero_state = mdnrnn_loss(model, z[:, 5:], action[:, 5:], done[:, 5:]).loss
+    assert not torch.isclose(chunk.loss, zero_state)
+    chunk.loss.backward()  # no gradient reaches the burn-in's inputs: it is run without them
+    assert model.head.weight.grad is not None
+
+
+@pytest.mark.parametrize("chunked", [False, True])
+def test_interrupted_m_training_resumes_as_if_never_stopped(tmp_path, chunked):
+    data, latents = fake_rollouts([3, 10, 25], z_size=8)
+    run = presets.load_preset("tiny").worldmodels
+    run = dataclasses.replace(run, rnn=dataclasses.replace(run.rnn, seq_len=4, chunked=chunked))
+    whole, hist = W.train_mdnrnn(dataclasses.replace(run, rnn_steps=6), str(tmp_path / "a"),
+                                 data, latents, progress=False)
+    W.train_mdnrnn(dataclasses.replace(run, rnn_steps=3), str(tmp_path / "b"), data, latents,
+                   progress=False)  # stops after 3 updates, its checkpoint written
+    resumed, hist2 = W.train_mdnrnn(dataclasses.replace(run, rnn_steps=6), str(tmp_path / "b"),
+                                    data, latents, progress=False)
+    assert hist2 == hist
+    for a, b in zip(whole.parameters(), resumed.parameters()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
