@@ -102,6 +102,10 @@ def build_parser() -> argparse.ArgumentParser:
     wm.add_argument("--table", default=None, help="CSV to write the temperature table to "
                     "(default: OUT/temperatures.csv)")
     wm.add_argument("--seed", type=int, default=0, help="seed of rollouts, training and CMA-ES")
+    wm.add_argument("--ship", default=None, help="copy the trained V and M (weights, configs, the "
+                    "dreams' start latents, info.json) to this folder, e.g. data/worldmodels_long")
+    wm.add_argument("--from", dest="from_dir", default=None, help="a folder of shipped V and M: "
+                    "skip collection and training, evolve and score C in their dream")
     bo = sub.add_parser("blackouts", help="notebook 04's blank-inputs experiment at a chosen "
                         "budget: one transformer run per strategy, scored under the blackouts")
     add_preset(bo)
@@ -257,58 +261,16 @@ def _write_table(path: str, rows: list[dict], command: str, start: float) -> dic
 
 
 def worldmodels(args) -> dict:
-    """``python -m minidreamer worldmodels``: every stage, then one table row per temperature.
+    """``python -m minidreamer worldmodels``: ``wmruns.from_args``, then its table.
 
     Introduced in: notebooks/01_world_models.ipynb
     """
     import time
 
-    from minidreamer import presets
-    from minidreamer import worldmodels as W
-    from minidreamer.iterative import iterate
+    from minidreamer.wmruns import from_args
 
-    preset = presets.load_preset(args.preset)
-    run = preset.worldmodels
-    if args.eval_episodes is not None:
-        run = dataclasses.replace(run, eval_episodes=args.eval_episodes)
-    if args.rounds is not None:  # checked here, before any stage runs
-        run = dataclasses.replace(run, rounds=args.rounds)
-    if args.round_spread is not None:
-        run = dataclasses.replace(run, round_spread=args.round_spread)
     start = time.time()
-    W.collect(run, args.out, args.seed)
-    data = W.load_rollouts(args.out)
-    vae, _ = W.train_vae(run, args.out, data, args.seed)
-    latents = W.encode(vae, data, args.out)
-    rnn, _ = W.train_mdnrnn(run, args.out, data, latents, args.seed)
-    starts = W.start_states(data, latents)
-    rows, configs = [], []
-
-    def row(config, r, k):
-        rows.append({"temperature": config.temperature,
-                     "inputs": W.controller_tag(config).split("_")[1], "round": k,
-                     "dream_mean": r["dream"].mean(), "dream_std": r["dream"].std(),
-                     "real_mean": r["real"].mean(), "real_std": r["real"].std(),
-                     "episodes": len(r["real"]), "generations": len(r["history"]),
-                     "evolve_s": float(r["evolve_s"]), "real_s": float(r["real_s"])})
-        print(json.dumps({k: v if k in ("inputs", "temperature") else round(float(v), 1)
-                          for k, v in rows[-1].items()}), flush=True)
-
-    for tau in args.temperatures or [run.controller.temperature]:
-        configs.append(dataclasses.replace(
-            run.controller, temperature=tau, use_h=not args.z_only, use_c=not args.z_only,
-            generations=args.generations or run.controller.generations))
-        row(configs[-1], W.evolve_and_score(run, args.out, vae, rnn, starts, configs[-1],
-                                            args.seed), 0)
-    for k, r in enumerate(iterate(run, args.out, vae, configs[0], args.seed), 1):
-        row(configs[0], r, k)
-    table = args.table or os.path.join(args.out, "temperatures.csv")
-    command = (f"python -m minidreamer worldmodels --preset {preset.name} --out {args.out} "
-               f"--table {table} --temperatures {' '.join(str(c.temperature) for c in configs)}"
-               f" --rounds {run.rounds} --seed {args.seed}{' --z-only' if args.z_only else ''}"
-               f"{f' --round-spread {run.round_spread:g}' if run.round_spread else ''}"
-               f"{f' --generations {args.generations}' if args.generations else ''}"
-               f"{f' --eval-episodes {args.eval_episodes}' if args.eval_episodes else ''}")
+    rows, command, table = from_args(args)
     return _write_table(table, rows, command, start)
 
 

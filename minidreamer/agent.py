@@ -237,6 +237,20 @@ def save_checkpoint(agent: Dreamer, path: str, **extra) -> None:
     os.replace(tmp, path)
 
 
+def read_file(path: str, map_location=None, fix: str = "Delete it to start the run again, or "
+              "restore it from a copy") -> dict:
+    """``torch.load(path, weights_only=True)``; a truncated or corrupt file is named, with ``fix``.
+
+    Introduced in: notebooks/03_dreamer.ipynb
+    """
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except (RuntimeError, EOFError, OSError, pickle.UnpicklingError) as e:
+        raise ValueError(f"checkpoint {path!r} cannot be read ({type(e).__name__}: "
+                         f"{str(e).splitlines()[0] if str(e) else 'empty'}); it is truncated or "
+                         f"corrupt. {fix}") from None
+
+
 def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = ()) -> dict:
     """Load a checkpoint into ``agent`` (``weights_only=True``); returns its extra entries.
 
@@ -249,13 +263,7 @@ def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = ())
     """
     if not os.path.exists(path):
         raise FileNotFoundError(f"no checkpoint at {path!r}")
-    try:
-        data = torch.load(path, map_location=agent.device, weights_only=True)
-    except (RuntimeError, EOFError, OSError, pickle.UnpicklingError) as e:
-        raise ValueError(f"checkpoint {path!r} cannot be read ({type(e).__name__}: "
-                         f"{str(e).splitlines()[0] if str(e) else 'empty'}); it is truncated or "
-                         f"corrupt. Delete it to start the run again, or restore it from a "
-                         f"copy") from None
+    data = read_file(path, agent.device)
     # a field added since the checkpoint was written takes its default, which is how it was made;
     # a field the code no longer has stays, and is named below as a difference
     defaults = config_dict(AgentConfig())

@@ -299,7 +299,7 @@ def long() -> Preset:
     learner's notebook loads them instead of waiting. The paper's sizes where they are affordable
     (z = 64, V at full width, LSTM 512, CMA-ES 64 x 16), 1/5 of its data and less training:
     NOTE(vs paper): 2000 rollouts, not 10,000 (3 M frames of 64x64x3 do not fit in a laptop's
-    memory); V 2 epochs at lr 1e-3 ([WM code]: 10 at 1e-4); M 4000 updates of 32 x 500
+    memory); V 1.5 epochs at lr 1e-3 ([WM code]: 10 at 1e-4); M 4000 updates of 32 x 500
     ([WM code]: 24,380 of 100 x 500); 100 generations ([WM code] README: 200 are enough).
     M trains every step of each episode, in 500-step chunks whose LSTM state is carried over the
     steps before them, as [WM code]'s M does (``MDNRNNConfig.chunked``).
@@ -310,7 +310,7 @@ def long() -> Preset:
         VAEConfig(z_size=64, lr=1e-3),
         MDNRNNConfig(hidden=512, batch_size=32, seq_len=500, chunked=True),
         ControllerConfig(popsize=64, dreams=16, generations=100, temperature=1.15),
-        episodes=2000, vae_epochs=2.0, rnn_steps=4000)
+        episodes=2000, vae_epochs=1.5, rnn_steps=4000)
     return dataclasses.replace(small(), name="long", worldmodels=worldmodels)
 
 

@@ -31,13 +31,12 @@ import gymnasium
 import numpy as np
 import torch
 
-from minidreamer import machine
-from minidreamer.agent import config_diff
 from minidreamer.controller import ControllerConfig, evolve, input_size, to_discrete
 from minidreamer.dream import dream_returns, one_hot, play_real
 from minidreamer.envs import make_env
 from minidreamer.mdnrnn import MDNRNN, MDNRNNConfig, mdnrnn_loss
 from minidreamer.vae import VAE, VAEConfig, sample_latent, vae_loss
+from minidreamer.wmfiles import checked_checkpoint, fit
 
 CHUNK = 50  # episodes per rollout file: an interrupt loses at most one chunk
 
@@ -170,83 +169,6 @@ def load_rollouts(out: str, keys: tuple[str, ...] = ("obs", "action", "done")) -
     return data
 
 
-def _checkpoint_config(path: str, config, what: str) -> dict | None:
-    """A saved V or M checkpoint, refused when its config differs from ``config``."""
-    if not os.path.exists(path):
-        return None
-    data = torch.load(path, weights_only=True)
-    diffs = config_diff(data["config"], dataclasses.asdict(config))
-    if diffs:
-        raise ValueError(f"{path} holds a {what} of another config ({'; '.join(diffs)}); "
-                         "use another --out folder or delete the file to retrain")
-    return data
-
-
-def _train(model, config, steps: int, batch_fn, loss_fn, path: str, desc: str,
-           progress: bool, clip: float | None = None, precision: str | None = None,
-           generator: torch.Generator | None = None) -> list[dict]:
-    """Adam for ``steps`` updates with checkpoint-and-resume; returns the loss history.
-
-    The checkpoint holds torch's global random state and ``generator``'s (what ``batch_fn``
-    draws with), so a resumed run draws what the uninterrupted one would have.
-    ``precision``: ``machine.precision``'s name (None: ``$MINIDREAMER_PRECISION``, else auto);
-    bf16 runs the forward passes under autocast, the weights and Adam stay float32."""
-    from tqdm.auto import trange
-
-    device = next(model.parameters()).device
-    dtype = machine.precision(precision, device)
-    opt = torch.optim.Adam(model.parameters(), lr=config.lr)
-    history, done = [], 0
-    saved = _checkpoint_config(path, config, desc)
-    if saved is not None:
-        model.load_state_dict(saved["model"])
-        opt.load_state_dict(saved["opt"])
-        history, done = [dict(zip(saved["keys"], row)) for row in saved["history"].tolist()], \
-            int(saved["steps"])
-        if "rng" in saved:  # checkpoints before the random states were saved resume without
-            torch.set_rng_state(saved["rng"])
-            if generator is not None:
-                generator.set_state(saved["generator"])
-
-    def save():
-        keys = list(history[0]) if history else []
-        data = {"config": dataclasses.asdict(config), "model": model.state_dict(),
-                "opt": opt.state_dict(), "steps": len(history), "keys": keys,
-                "history": torch.tensor([[h[k] for k in keys] for h in history]),
-                "rng": rng[0]}
-        if generator is not None:
-            data["generator"] = rng[1]
-        os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-        torch.save(data, f"{path}.tmp")
-        os.replace(f"{path}.tmp", path)
-
-    def snapshot():
-        return torch.get_rng_state(), None if generator is None else generator.get_state()
-
-    rng = snapshot()
-    try:
-        for step in trange(done, steps, desc=desc, disable=not progress, initial=done,
-                           total=steps):
-            with machine.autocast(dtype, device):
-                terms = loss_fn(model, *batch_fn(step))
-            if not torch.isfinite(terms.loss):
-                raise FloatingPointError(f"{desc}: loss is {terms.loss.item()} at update {step}; "
-                                         f"the last good checkpoint is in {path}")
-            opt.zero_grad(set_to_none=True)
-            terms.loss.backward()
-            if clip is not None:  # [WM code] clips each gradient element to [-clip, clip]
-                torch.nn.utils.clip_grad_value_(model.parameters(), clip)
-            opt.step()
-            history.append({k: float(v.detach()) for k, v in vars(terms).items()})
-            rng = snapshot()  # the random state after the last finished update
-            if (step + 1) % 500 == 0:
-                save()
-    finally:  # an interrupt or a crash keeps every finished update
-        if len(history) > done:
-            save()
-    return history
-
-
 def train_vae(run: WorldModelsRun, out: str, data: dict, seed: int = 0,
               progress: bool = True, precision: str | None = None) -> tuple[VAE, list[dict]]:
     """Stage 2: V on random frames, ``vae_epochs`` passes at ``vae.batch_size`` frames.
@@ -265,7 +187,7 @@ def train_vae(run: WorldModelsRun, out: str, data: dict, seed: int = 0,
     def batch(step):
         return (obs[order[step * run.vae.batch_size:(step + 1) * run.vae.batch_size]],)
 
-    history = _train(model, run.vae, steps, batch, vae_loss, os.path.join(out, "vae.pt"),
+    history = fit(model, run.vae, steps, batch, vae_loss, os.path.join(out, "vae.pt"),
                      "train V", progress, precision=precision)
     return model.eval(), history
 
@@ -336,7 +258,7 @@ def train_mdnrnn(run: WorldModelsRun, out: str, data: dict, latents: dict, seed:
     torch.manual_seed(seed)
     model = MDNRNN(run.rnn, run.vae.z_size, 3)
     g = torch.Generator().manual_seed(seed)
-    history = _train(model, run.rnn, run.rnn_steps,
+    history = fit(model, run.rnn, run.rnn_steps,
                      lambda step: sequence_batch(data, latents, run.rnn, g), mdnrnn_loss,
                      os.path.join(out, "mdnrnn.pt"), "train M", progress, run.rnn.grad_clip,
                      precision, g)
@@ -414,7 +336,7 @@ def load_models(run: WorldModelsRun, out: str) -> tuple[VAE, MDNRNN]:
     models = []
     for model, config, name in ((VAE(run.vae), run.vae, "vae.pt"),
                                 (MDNRNN(run.rnn, run.vae.z_size, 3), run.rnn, "mdnrnn.pt")):
-        saved = _checkpoint_config(os.path.join(out, name), config, name)
+        saved = checked_checkpoint(os.path.join(out, name), config, name)
         if saved is None:
             raise FileNotFoundError(f"no {name} in {out!r}: train it first")
         model.load_state_dict(saved["model"])

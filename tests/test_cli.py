@@ -2,6 +2,7 @@ import csv
 import json
 import os
 
+import numpy as np
 import pytest
 import torch
 
@@ -199,3 +200,60 @@ def test_suite_command_writes_one_row_per_env_and_seed_and_keeps_them(tmp_path, 
     assert open(table).read().splitlines()[1:] == before.splitlines()[1:]
     with pytest.raises(ValueError, match="not in the suite"):
         main(["suite", "--preset", "tiny", "--out", out, "--envs", "Nope-v0"])
+
+
+def test_worldmodels_ships_v_and_m_and_evolves_c_in_the_shipped_dream(tmp_path, capsys):
+    from minidreamer import presets
+    from minidreamer.dream import dream_returns
+    from minidreamer.wmfiles import load_shipped
+
+    shipped, out = str(tmp_path / "shipped"), str(tmp_path / "wm")
+    assert main(["worldmodels", "--preset", "tiny", "--out", out, "--rounds", "0",
+                 "--ship", shipped]) == 0
+    assert sorted(os.listdir(shipped)) == ["info.json", "mdnrnn.pt", "starts.npz", "vae.pt"]
+    info = json.load(open(os.path.join(shipped, "info.json")))
+    assert info["command"].endswith(f"--seed 0 --ship {shipped}")
+    assert info["episodes"] == presets.tiny().worldmodels.episodes
+    assert info["mdnrnn"]["updates"] == presets.tiny().worldmodels.rnn_steps
+    for name in ("vae.pt", "mdnrnn.pt"):  # weights and config only, no optimiser state
+        assert set(torch.load(os.path.join(shipped, name), weights_only=True)) == {
+            "config", "model", "steps"}
+    run = presets.tiny().worldmodels
+    vae, rnn, starts = load_shipped(run, shipped, "make")
+    assert vae.decode(starts[0][:1]).shape == (1, 3, 64, 64)
+    assert dream_returns(rnn, run.controller, np.zeros((1, 2 * rnn.config.hidden
+                                                        + rnn.z_size + 1)), 2, starts).shape == (1, 2)
+    capsys.readouterr()
+    c_out = str(tmp_path / "c")
+    assert main(["worldmodels", "--preset", "tiny", "--from", shipped, "--out", c_out,
+                 "--seed", "1", "--rounds", "0"]) == 0
+    lines = open(os.path.join(c_out, "temperatures.csv")).read().splitlines()
+    assert f"--from {shipped} --table" in lines[0] and "--seed 1" in lines[0]
+    tau = presets.tiny().worldmodels.controller.temperature  # no rollouts, V or M made here:
+    assert sorted(os.listdir(c_out)) == [f"controller_tau{tau:g}_zch_g2.npz", "temperatures.csv"]
+
+
+def test_shipped_v_and_m_refuse_what_does_not_fit(tmp_path):
+    from minidreamer import presets
+    from minidreamer.wmfiles import load_shipped
+
+    shipped = str(tmp_path / "shipped")
+    with pytest.raises(FileNotFoundError, match="no shipped vae.pt .* make it again with: CMD"):
+        load_shipped(presets.tiny().worldmodels, shipped, "CMD")
+    main(["worldmodels", "--preset", "tiny", "--out", str(tmp_path / "wm"), "--rounds", "0",
+          "--ship", shipped])
+    with pytest.raises(ValueError, match=r"shipped vae of another config \(.*z_size: 8 -> 32"):
+        main(["worldmodels", "--preset", "small", "--from", shipped, "--out", str(tmp_path / "c")])
+    with pytest.raises(ValueError, match="--rounds 1"):
+        main(["worldmodels", "--preset", "tiny", "--from", shipped, "--out", str(tmp_path / "c"),
+              "--rounds", "1"])
+    with open(os.path.join(shipped, "mdnrnn.pt"), "r+b") as f:
+        f.truncate(100)
+    with pytest.raises(ValueError, match="mdnrnn.pt' cannot be read .* truncated or corrupt. "
+                                         "Make it again with: python -m minidreamer worldmodels"):
+        main(["worldmodels", "--preset", "tiny", "--from", shipped, "--out", str(tmp_path / "c"),
+              "--rounds", "0"])
+    os.remove(os.path.join(shipped, "starts.npz"))
+    os.remove(os.path.join(shipped, "mdnrnn.pt"))
+    with pytest.raises(FileNotFoundError, match="no shipped mdnrnn.pt"):
+        load_shipped(presets.tiny().worldmodels, shipped, "CMD")
