@@ -67,7 +67,9 @@ def pipeline(run: W.WorldModelsRun, out: str, seed: int, ship_to: str | None = N
     starts = W.start_states(data, latents)
     if ship_to is not None:
         info = {"command": command, "date": datetime.date.today().isoformat(),
-                "hardware": hardware(), "seed": seed, "episodes": len(data["lengths"]),
+                "hardware": hardware(), "seed": seed,
+                "precision": os.environ.get("MINIDREAMER_PRECISION") or "auto",
+                "episodes": len(data["lengths"]),
                 "frames": frames, "deaths": int(data["done"].sum()),
                 "vae": _summary(os.path.join(out, "vae.pt")),
                 "mdnrnn": _summary(os.path.join(out, "mdnrnn.pt"))}
@@ -98,7 +100,8 @@ def from_args(args) -> tuple[list[dict], str, str]:
     if source:  # no rounds: they need the recorded rollouts
         run = dataclasses.replace(run, rounds=0)
     command = (f"python -m minidreamer worldmodels --preset {preset.name} --out {args.out}"
-               + (f" --from {source}" if source else ""))
+               + (f" --from {source}" if source else "")
+               + (f" --precision {args.precision}" if getattr(args, "precision", None) else ""))
     if source:
         make = (f"python -m minidreamer worldmodels --preset {preset.name} --out "
                 f"runs/wm_{preset.name} --ship {source}")

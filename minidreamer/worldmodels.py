@@ -9,10 +9,13 @@
 
 Every stage writes its artefact atomically into one run folder and is skipped when that artefact
 is already there, so a rerun (or a notebook restarted halfway) picks up where the last one
-stopped; V and M also save their progress on an interrupt and resume mid-training. A V or M
-checkpoint made under another config is refused with the differing fields named.
+stopped. Inside the long stages too: rollouts are written 50 episodes a file, V and M save their
+progress (random states included) every 500 updates and on an interrupt and resume exactly
+(``wmfiles.fit``), and CMA-ES saves each generation's scores and replays them (``evolve``). A V
+or M checkpoint made under another config is refused with the differing fields named.
 
-The CLI runs the same functions: ``python -m minidreamer worldmodels --preset small --out DIR``.
+The CLI runs the same functions: ``python -m minidreamer worldmodels --preset small --out DIR``
+(``wmruns.py``).
 
 References:
     [WM] Ha & Schmidhuber, "World Models", 2018, arXiv:1803.10122.

@@ -314,3 +314,26 @@ def test_interrupted_m_training_resumes_as_if_never_stopped(tmp_path, chunked):
     assert hist2 == hist
     for a, b in zip(whole.parameters(), resumed.parameters()):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_the_shipped_long_v_and_m_load_decode_and_dream():
+    """data/worldmodels_long: what notebook 01 loads (made by the command in its info.json)."""
+    import json
+    import os
+
+    from minidreamer.wmfiles import load_shipped
+
+    folder = os.path.join(os.path.dirname(__file__), "..", "data", "worldmodels_long")
+    for name in ("vae.pt", "mdnrnn.pt", "starts.npz"):
+        assert os.path.getsize(os.path.join(folder, name)) <= 20 * 2 ** 20  # 20 MB at most
+    info = json.load(open(os.path.join(folder, "info.json")))
+    run = presets.load_preset("long").worldmodels
+    vae, rnn, starts = load_shipped(run, folder, info["command"])  # weights_only=True inside
+    assert starts[0].shape == (info["episodes"], run.vae.z_size) == starts[1].shape
+    with torch.no_grad():
+        frame = vae.decode(starts[0][:2])
+        assert frame.shape == (2, 3, 64, 64) and 0 <= frame.min() and frame.max() <= 1
+        config = dataclasses.replace(run.controller, max_steps=20)
+        returns = dream_returns(rnn, config, np.zeros((1, run.vae.z_size + 2 * run.rnn.hidden
+                                                       + 1)), 4, starts)
+    assert returns.shape == (1, 4) and np.all((returns >= 1) & (returns <= 20))
