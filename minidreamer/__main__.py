@@ -5,7 +5,7 @@ study) and ``suite`` (the default agent on envs nobody tuned it for).
     python -m minidreamer train --env minidreamer/Catch-v0 --preset small --out runs/catch
     python -m minidreamer eval --checkpoint runs/catch/checkpoint.pt --episodes 100
     python -m minidreamer worldmodels --preset small --out runs/wm --temperatures 1.0 1.15
-    python -m minidreamer worldmodels --preset long --from data/worldmodels_long --out runs/c1 --seed 1
+    python -m minidreamer worldmodels --preset long --from data/worldmodels_long --out runs/c1
     python -m minidreamer blackouts --preset small --out runs/blackouts --steps 12000
     python -m minidreamer ablations --env ALE/MsPacman-v5 --preset small --out runs/ablations
     python -m minidreamer suite --preset small --out runs/suite --table data/suite_small.csv
