@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import time
 from typing import Callable
 
 import numpy as np
@@ -116,11 +117,12 @@ def _check_finite(scores: np.ndarray, gen: int):
 
 
 def _load_generations(path: str | None, shape: tuple[int, int]) -> dict:
-    """The scores and first candidates of the generations a resumable ``evolve`` has saved."""
+    """The scores, first candidates and seconds of the generations a resumable ``evolve`` saved."""
     if path is None or not os.path.exists(path):
-        return {"scores": [], "first": []}
-    with np.load(path) as f:
-        saved = {"scores": list(f["scores"]), "first": list(f["first"])}
+        return {"scores": [], "first": [], "seconds": []}
+    with np.load(path) as f:  # a file written before "seconds" was saved: their time is unknown
+        saved = {"scores": list(f["scores"]), "first": list(f["first"]),
+                 "seconds": list(f["seconds"]) if "seconds" in f else [np.nan] * len(f["scores"])}
     if saved["scores"] and (saved["scores"][0].shape[0], saved["first"][0].shape[0]) != shape:
         raise ValueError(f"{path} holds a CMA-ES run of {saved['scores'][0].shape[0]} candidates "
                          f"x {saved['first'][0].shape[0]} parameters, not {shape[0]} x "
@@ -138,6 +140,7 @@ class Evolution:
     params: np.ndarray  # (I + 1,) the kept controller
     score: float  # its mean over ``final_dreams`` re-scoring dreams
     history: list[dict]  # per generation: best, mean, worst fitness, sigma
+    seconds: float = float("nan")  # wall time of every generation (resumed ones too) + re-scoring
 
 
 def evolve(fitness: Callable[[np.ndarray, int, int], np.ndarray], num_params: int,
@@ -165,6 +168,7 @@ def evolve(fitness: Callable[[np.ndarray, int, int], np.ndarray], num_params: in
     saved = _load_generations(resume, (config.popsize, num_params))
     bar = trange(config.generations, desc="CMA-ES in the dream", disable=not progress)
     for gen in bar:
+        t0 = time.time()
         candidates = np.asarray(es.ask())  # (P, num_params)
         if gen < len(saved["scores"]):
             scores = saved["scores"][gen]
@@ -174,8 +178,9 @@ def evolve(fitness: Callable[[np.ndarray, int, int], np.ndarray], num_params: in
         else:
             scores = np.asarray(fitness(candidates, config.dreams, seed * 100_003 + gen))
             _check_finite(scores, gen)
-            saved = {"scores": [*saved["scores"], scores], "first": [*saved["first"],
-                                                                      candidates[0]]}
+            saved = {"scores": [*saved["scores"], scores],
+                     "first": [*saved["first"], candidates[0]],
+                     "seconds": [*saved["seconds"], time.time() - t0]}
             if resume is not None:
                 np.savez(f"{resume}.tmp.npz", **saved)
                 os.replace(f"{resume}.tmp.npz", resume)
@@ -186,6 +191,8 @@ def evolve(fitness: Callable[[np.ndarray, int, int], np.ndarray], num_params: in
         finalists = (finalists + [candidates[scores.argmax()]])[-4:]
         bar.set_postfix(best=f"{scores.max():.0f}", mean=f"{scores.mean():.0f}")
     finalists = np.stack(finalists + [es.mean])  # (F, num_params)
+    t0 = time.time()
     final = np.asarray(fitness(finalists, config.final_dreams, seed * 100_003 + 99_991))
     keep = int(final.argmax())
-    return Evolution(finalists[keep], float(final[keep]), history)
+    seconds = float(np.sum(saved["seconds"][:config.generations])) + time.time() - t0
+    return Evolution(finalists[keep], float(final[keep]), history, seconds)

@@ -313,19 +313,18 @@ def evolve_and_score(run: WorldModelsRun, out: str, vae: VAE, rnn: MDNRNN,
     if os.path.exists(path):
         return dict(np.load(path))
     config = dataclasses.replace(config, max_steps=run.max_steps)
-    t0 = time.time()
     generations = path.replace(".npz", ".generations.npz")  # a stopped CMA-ES resumes from it
     ev = evolve(lambda p, n, s: dream_returns(rnn, config, p, n, starts, s).mean(1),
                 input_size(config, run.vae.z_size, run.rnn.hidden) + 1, config, seed, progress,
                 resume=generations)
-    t1 = time.time()
+    t1 = time.time()  # evolve_s: the time of every generation, a stopped run's included
     dream = dream_returns(rnn, config, ev.params[None], run.eval_episodes, starts, seed + 7)[0]
     real = score_real(run, vae, rnn, config, ev.params, run.eval_episodes, 10_000 + seed,
                       progress=progress)
     keys = ("generation", "best", "mean", "worst", "sigma")
     result = {"params": ev.params, "dream": dream, "real": real,
               "history": np.array([[h[k] for k in keys] for h in ev.history]),
-              "evolve_s": t1 - t0, "real_s": time.time() - t1}
+              "evolve_s": ev.seconds, "real_s": time.time() - t1}
     _save(path, **result)
     os.remove(generations)
     return result

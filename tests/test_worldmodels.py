@@ -114,7 +114,17 @@ def test_cma_es_finds_the_optimum_of_a_quadratic():
     assert ev.history[-1]["best"] > ev.history[0]["best"]
 
 
-def test_stopped_cma_es_resumes_as_if_never_stopped(tmp_path):
+class _Clock:  # a clock that advances one second each time it is read
+    def __init__(self):
+        self.now = 0.0
+
+    def time(self):
+        self.now += 1.0
+        return self.now
+
+
+def test_stopped_cma_es_resumes_as_if_never_stopped(tmp_path, monkeypatch):
+    monkeypatch.setattr("minidreamer.controller.time", _Clock())
     target = np.array([0.5, -0.3, 0.2, 0.1])
     config = ControllerConfig(popsize=6, generations=8, sigma0=0.3, final_dreams=1)
     calls = []
@@ -133,9 +143,14 @@ def test_stopped_cma_es_resumes_as_if_never_stopped(tmp_path):
     path = str(tmp_path / "gens.npz")
     with pytest.raises(KeyboardInterrupt):
         evolve(stop_at_gen_5, 4, config, seed=3, progress=False, resume=path)
+    with np.load(path) as f:
+        stopped_seconds = f["seconds"]  # each saved generation's wall time
+    assert len(stopped_seconds) == 5
     calls.clear()
     resumed = evolve(fitness, 4, config, seed=3, progress=False, resume=path)
     assert len(calls) == 8 - 5 + 1  # generations 5-7 and the final re-scoring: 0-4 replayed
+    assert stopped_seconds.tolist() == [1.0] * 5  # each generation reads the clock twice
+    assert resumed.seconds == whole.seconds == 8 + 1  # the stopped run's generations counted
     np.testing.assert_array_equal(resumed.params, whole.params)
     assert resumed.history == whole.history
     with pytest.raises(ValueError, match="6 candidates x 4 parameters, not 6 x 5"):
