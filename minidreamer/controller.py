@@ -172,7 +172,11 @@ def evolve(fitness: Callable[[np.ndarray, int, int], np.ndarray], num_params: in
         candidates = np.asarray(es.ask())  # (P, num_params)
         if gen < len(saved["scores"]):
             scores = saved["scores"][gen]
-            if not np.array_equal(candidates[0], saved["first"][gen]):
+            # Equal up to rounding: pycma's eigendecomposition differs in the last bits with
+            # numpy's BLAS thread count (measured 3e-9 relative, 1 vs 2 threads); another run
+            # (seed, sigma0, a changed fitness history) differs at order 1.
+            first = saved["first"][gen]
+            if np.abs(candidates[0] - first).max() > 1e-6 * np.abs(first).max():
                 raise RuntimeError(f"{resume}: CMA-ES asked for other candidates than the saved "
                                    f"run at generation {gen}; delete the file to start again")
         else:

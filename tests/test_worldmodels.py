@@ -157,6 +157,15 @@ def test_stopped_cma_es_resumes_as_if_never_stopped(tmp_path, monkeypatch):
         evolve(fitness, 5, config, seed=3, progress=False, resume=path)
     with pytest.raises(RuntimeError, match="other candidates"):
         evolve(fitness, 4, config, seed=4, progress=False, resume=path)
+    # a file saved where BLAS rounds otherwise (another thread count): within 1e-6, it resumes
+    with np.load(path) as f:
+        saved = {k: f[k] for k in f.files}
+    np.savez(path, **{**saved, "first": saved["first"] * (1 + 1e-9)})
+    again = evolve(fitness, 4, config, seed=3, progress=False, resume=path)
+    np.testing.assert_allclose(again.params, whole.params, rtol=1e-6)
+    np.savez(path, **{**saved, "first": saved["first"] * (1 + 1e-4)})
+    with pytest.raises(RuntimeError, match="other candidates"):
+        evolve(fitness, 4, config, seed=3, progress=False, resume=path)
 
 
 def test_nan_fitness_stops_with_a_message():
