@@ -71,6 +71,9 @@ class WorldModelConfig:
     # Terminal steps' continue loss times this (1 = [DV3]); see ``world_model_loss``.
     terminal_weight: float = 1.0
     dynamics: str = "gru"  # the core: "gru" (RSSM, [DV3]) or "transformer" ([DwT], notebook 04)
+    # The reward and continue losses again on the prior's features (h_t, z_hat_t ~ p), times
+    # this; 0 = [DV3] (posterior features only). See ``world_model_loss``.
+    prior_heads: float = 0.0
 
     def __post_init__(self):
         if self.dynamics not in DYNAMICS:
@@ -81,6 +84,9 @@ class WorldModelConfig:
         if not 0.0 <= self.pixel_offset <= 1.0:
             raise ValueError(f"WorldModelConfig.pixel_offset must be in [0, 1] (pixels are "
                              f"x / 255 - offset), got {self.pixel_offset}")
+        if not 0.0 <= self.prior_heads <= 10.0:
+            raise ValueError(f"WorldModelConfig.prior_heads must be in [0, 10] (0: [DV3], the "
+                             f"heads learn from the posterior only), got {self.prior_heads}")
         if self.terminal_weight < 1.0:
             raise ValueError(f"WorldModelConfig.terminal_weight must be >= 1 (1 weighs terminal "
                              f"steps like the others), got {self.terminal_weight}")
@@ -194,11 +200,19 @@ def world_model_loss(model: WorldModel, obs, action, reward, is_first, is_termin
     # then the mean over all steps): terminal steps are rare (CartPole: about 1 in 200), and under
     # the plain mean the head learned the base rate, p(cont) 0.9-0.99 on its own replay's
     # terminal frames, so dreams never ended where the real episode does.
-    cont_logit = model.cont_head(feat).squeeze(-1).float()
-    terminal = is_terminal.float()
-    terms["loss_cont"] = (F.binary_cross_entropy_with_logits(cont_logit, 1.0 - terminal,
-                                                             reduction="none")
-                          * (1.0 + (c.terminal_weight - 1.0) * terminal)).mean()
+    terms["loss_cont"] = cont_loss(model, feat, is_terminal)
+    if c.prior_heads > 0:
+        # NOTE: a departure from [DV3], after the transformer world models (STORM, IRIS, TWM),
+        # whose reward and termination heads read the history h alone. The dream feeds the heads
+        # the prior's features, and under [DV3] nothing but the prior's KL asks h for what the
+        # frame will show: a reward the frame reveals (a hidden ball's landing) needs no memory
+        # in h. These terms make h predict it; z_hat is detached, so the prior itself still
+        # learns from the KL terms alone.
+        pfeat = torch.cat([prior.deter, prior.stoch.detach().flatten(-2)], -1)  # (B, T, F)
+        terms["loss_reward"] = terms["loss_reward"] + c.prior_heads * twohot_loss(
+            model.reward_head(pfeat), symlog(reward), model.bins).mean()
+        terms["loss_cont"] = terms["loss_cont"] + c.prior_heads * cont_loss(model, pfeat,
+                                                                            is_terminal)
     # [DV3 Eq. 5] KL balancing with free bits
     loss_dyn, loss_rep = kl_balance(post.logits, prior.logits, c.free_nats)
     terms["loss_dyn"], terms["loss_rep"] = weighted_mean(loss_dyn, seen), weighted_mean(loss_rep,
@@ -206,6 +220,14 @@ def world_model_loss(model: WorldModel, obs, action, reward, is_first, is_termin
     loss_pred = terms["loss_image"] + terms["loss_reward"] + terms["loss_cont"]
     loss = c.beta_pred * loss_pred + c.beta_dyn * terms["loss_dyn"] + c.beta_rep * terms["loss_rep"]
     return loss, {**terms, "loss": loss}, post
+
+
+def cont_loss(model: WorldModel, feat: torch.Tensor, is_terminal: torch.Tensor) -> torch.Tensor:
+    """The continue head's Bernoulli loss, terminal steps weighted ``terminal_weight``."""
+    cont_logit = model.cont_head(feat).squeeze(-1).float()
+    terminal = is_terminal.float()
+    return (F.binary_cross_entropy_with_logits(cont_logit, 1.0 - terminal, reduction="none")
+            * (1.0 + (model.config.terminal_weight - 1.0) * terminal)).mean()
 
 
 def reconstruction_error(model: WorldModel, recon: torch.Tensor, x: torch.Tensor) -> torch.Tensor:

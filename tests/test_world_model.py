@@ -203,3 +203,23 @@ def test_terminal_weight_scales_the_continue_loss_of_terminal_steps_only():
     assert losses[1] == pytest.approx(np.log(2) * (8 + 10 * 2) / 10)
     with pytest.raises(ValueError, match="terminal_weight must be >= 1"):
         WorldModelConfig(terminal_weight=0.5)
+
+
+@pytest.mark.parametrize("dynamics", ["gru", "transformer"])
+def test_prior_heads_adds_the_heads_losses_on_the_prior_features(dynamics):
+    # Zero output layers: the reward head is uniform over its bins (two-hot CE = ln N for any
+    # target) and p(cont) = 1/2 (BCE = ln 2), on posterior and prior features alike; so with
+    # prior_heads w both terms are (1 + w) times their [DV3] value.
+    batch = image_batch()
+    for w in (0.0, 0.5):
+        torch.manual_seed(0)
+        config = WorldModelConfig(**{**TINY_WM.__dict__, "prior_heads": w, "dynamics": dynamics})
+        wm = WorldModel(config, (1, 16, 16), 3, TINY_RSSM)
+        for head in (wm.reward_head, wm.cont_head):
+            torch.nn.init.zeros_(head.net[-1].weight)
+            torch.nn.init.zeros_(head.net[-1].bias)
+        terms = world_model_loss(wm, **batch)[1]
+        assert terms["loss_reward"].item() == pytest.approx((1 + w) * np.log(TINY_WM.num_bins))
+        assert terms["loss_cont"].item() == pytest.approx((1 + w) * np.log(2))
+    with pytest.raises(ValueError, match="prior_heads must be in"):
+        WorldModelConfig(prior_heads=-1.0)
