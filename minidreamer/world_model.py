@@ -223,7 +223,12 @@ def world_model_loss(model: WorldModel, obs, action, reward, is_first, is_termin
 
 
 def cont_loss(model: WorldModel, feat: torch.Tensor, is_terminal: torch.Tensor) -> torch.Tensor:
-    """The continue head's Bernoulli loss, terminal steps weighted ``terminal_weight``."""
+    """The continue head's Bernoulli loss, terminal steps weighted ``terminal_weight``.
+
+    Shapes: feat ``(B, T, F)``, is_terminal ``(B, T)`` -> a scalar.
+
+    Introduced in: notebooks/02_rssm.ipynb
+    """
     cont_logit = model.cont_head(feat).squeeze(-1).float()
     terminal = is_terminal.float()
     return (F.binary_cross_entropy_with_logits(cont_logit, 1.0 - terminal, reduction="none")
