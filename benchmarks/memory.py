@@ -33,6 +33,7 @@ import torch
 from minidreamer import experiments as X
 from minidreamer import presets
 from minidreamer.agent import Dreamer
+from minidreamer.folder import apply_settings
 from minidreamer.run import evaluate, train_agent
 from minidreamer.world_model import world_model_loss
 
@@ -46,22 +47,10 @@ def configure(changes: list[str], height: int, steps: int, seed: int):
     run = dataclasses.replace(run, steps=steps, seed=seed, eval_every=max(steps // 5, 1),
                               eval_episodes=10, checkpoint_every=steps,
                               env_kwargs={"height": height, "occluded": True})
-    for change in changes:
-        key, _, value = change.partition("=")
-        part, _, field = key.partition(".")
-        sub = run if part == "run" else getattr(config, part, None)
-        if not value or sub is None or not hasattr(sub, field):
-            raise SystemExit(f"--set {change!r}: expected PART.FIELD=VALUE with PART one of "
-                             f"world_model, rssm, actor_critic, transformer, run and FIELD one of "
-                             f"its config's fields (e.g. transformer.warmup=200, run.seq_len=32)")
-        old = getattr(sub, field)
-        new = (value == "1" if isinstance(old, bool) else value if isinstance(old, str)
-               else float(value) if old is None or isinstance(old, float) else int(value))
-        if part == "run":
-            run = dataclasses.replace(run, **{field: new})
-        else:
-            config = dataclasses.replace(config, **{part: dataclasses.replace(sub, **{field: new})})
-    return config, run
+    try:
+        return apply_settings(config, run, changes)
+    except ValueError as error:
+        raise SystemExit(str(error)) from None
 
 
 def train_model_only(agent: Dreamer, run, updates: int, seed: int):

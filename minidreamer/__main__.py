@@ -75,6 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="extra env argument, e.g. --env-arg height=8 (repeatable)")
     train.add_argument("--no-decoder", action="store_true", help="the image loss does not "
                        "shape the latent (the Pacman study's decoder ablation)")
+    train.add_argument("--set", nargs="+", default=[], metavar="PART.FIELD=VALUE", help=SET_HELP)
     train.add_argument("--replay", choices=REPLAY_CHOICES, default="uniform",
                        help="replayed segments: uniform (DreamerV3), from episode starts, or "
                        "uniform with the evaluation episodes stored too (default: uniform)")
@@ -145,6 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     su.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="(default: 0 1 2)")
     su.add_argument("--table", default=None, help="CSV of the results; rows already there are "
                     "kept (default: OUT/suite.csv)")
+    su.add_argument("--set", nargs="+", default=[], metavar="PART.FIELD=VALUE", help=SET_HELP)
     return parser
 
 
@@ -158,6 +160,9 @@ def suite(args) -> dict:
 
 
 REPLAY_CHOICES = ("uniform", "episode-starts", "with-eval")  # RunConfig.replay, with dashes
+SET_HELP = ("changes to the preset's agent or run, e.g. world_model.prior_heads=1 "
+            "actor_critic.entropy=3e-4 run.train_ratio=64 (PART: world_model, rssm, "
+            "actor_critic, transformer, run); kept in the run's config.json")
 ABLATION_NAMES = ("baseline", "no_decoder", "episode_starts", "with_eval")  # pacman.ABLATIONS
 
 
@@ -329,11 +334,11 @@ def main(argv: list[str] | None = None) -> int:
                   "replay": args.replay.replace("-", "_"),
                   **({} if args.size is None else {"size": args.size})}
         preset, agent, run = setup_run(args.env, args.preset, args.device, args.seed, args.steps,
-                                    core, fields)
+                                       core, fields, args.set)
         checkpoint = os.path.join(args.out, "checkpoint.pt")
         if os.path.exists(checkpoint):  # another env's or config's run: refused before
             load_checkpoint(agent, checkpoint)  # its config.json is overwritten
-        write_run_config(args.out, preset.name, run, core)
+        write_run_config(args.out, preset.name, run, core, args.set)
         summary = train_agent(agent, run, args.out)
         print(json.dumps(summary))
         return 0

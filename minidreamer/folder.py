@@ -21,14 +21,57 @@ from minidreamer.agent import Dreamer, load_checkpoint
 from minidreamer.envs import blackout_spec, make_env, parse_blackout
 from minidreamer.run import RunConfig
 
+SETTING_PARTS = ("world_model", "rssm", "actor_critic", "transformer", "run")
+
+
+def apply_settings(agent_config, run: RunConfig, settings: list[str] | None):
+    """``agent_config`` and ``run`` with ``PART.FIELD=VALUE`` changes (the CLI's ``--set``).
+
+    PART is one of ``SETTING_PARTS`` (an ``AgentConfig`` part, or ``run`` for the RunConfig);
+    VALUE is read as the field's type (a bool from 0/1/true/false). E.g.
+    ``world_model.prior_heads=1``, ``actor_critic.entropy=3e-4``, ``run.train_ratio=64``.
+    Returns ``(agent_config, run)``; a bad setting raises ValueError naming it.
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
+    for setting in settings or []:
+        key, _, value = setting.partition("=")
+        part, _, field = key.partition(".")
+        sub = run if part == "run" else getattr(agent_config, part, None)
+        if not value or part not in SETTING_PARTS or not hasattr(sub, field):
+            raise ValueError(f"--set {setting!r}: expected PART.FIELD=VALUE with PART one of "
+                             f"{', '.join(SETTING_PARTS)} and FIELD one of its config's fields "
+                             f"(e.g. world_model.prior_heads=1, run.seq_len=32)")
+        old = getattr(sub, field)
+        try:
+            if isinstance(old, bool):
+                if value.lower() not in ("0", "1", "true", "false"):
+                    raise ValueError(value)
+                new = value.lower() in ("1", "true")
+            elif isinstance(old, (int, float, str)) or old is None:
+                # None: an optional number (e.g. a learning rate that defaults to another's)
+                new = type(old)(value) if old is not None else float(value)
+            else:
+                raise ValueError(f"{type(old).__name__} fields can't be set from text")
+        except ValueError as error:
+            raise ValueError(f"--set {setting!r}: {field} is a {type(old).__name__} "
+                             f"(now {old!r}); {error}") from None
+        if part == "run":
+            run = dataclasses.replace(run, **{field: new})
+        else:
+            agent_config = dataclasses.replace(
+                agent_config, **{part: dataclasses.replace(sub, **{field: new})})
+    return agent_config, run
+
 
 def setup_run(env_id: str, preset_name: str | None, device: str | None = None, seed: int = 0,
               steps: int | None = None, core: dict | None = None,
-              run_fields: dict | None = None):
+              run_fields: dict | None = None, settings: list[str] | None = None):
     """A fresh agent and the run config of a preset for ``env_id``, with the CLI's overrides.
 
     ``core``: ``decoder``, ``dynamics``, and transformer fields (``memory_length``,
-    ``blackout``); None keeps the preset's. ``run_fields``: RunConfig fields. Returns
+    ``blackout``); None keeps the preset's. ``run_fields``: RunConfig fields. ``settings``:
+    ``apply_settings``'s ``PART.FIELD=VALUE`` changes, applied last. Returns
     ``(preset, agent, run)``.
 
     Introduced in: notebooks/05_pacman.ipynb
@@ -43,13 +86,15 @@ def setup_run(env_id: str, preset_name: str | None, device: str | None = None, s
     agent_config = dataclasses.replace(
         agent_config, world_model=dataclasses.replace(agent_config.world_model, **world_model),
         transformer=dataclasses.replace(agent_config.transformer, **core))
+    agent_config, run = apply_settings(agent_config, run, settings)
     env = make_env(env_id, size=run.size, **run.kwargs_of(0))
     torch.manual_seed(seed)
     agent = Dreamer(agent_config, env.observation_space, env.action_space)
     return preset, agent.to(torch.device(device) if device else machine.device()), run
 
 
-def write_run_config(out_dir: str, preset_name: str, run: RunConfig, core: dict) -> None:
+def write_run_config(out_dir: str, preset_name: str, run: RunConfig, core: dict,
+                     settings: list[str] | None = None) -> None:
     """``config.json`` beside a run's checkpoint: what ``load_run`` needs to rebuild it.
 
     Introduced in: notebooks/05_pacman.ipynb
@@ -57,7 +102,8 @@ def write_run_config(out_dir: str, preset_name: str, run: RunConfig, core: dict)
     os.makedirs(out_dir, exist_ok=True)
     saved = {**dataclasses.asdict(run), "blackout": blackout_spec(run.blackout)}
     with open(os.path.join(out_dir, "config.json"), "w") as f:
-        json.dump({"preset": preset_name, "run": saved, "core": core}, f, indent=1)
+        json.dump({"preset": preset_name, "run": saved, "core": core,
+                   "settings": list(settings or [])}, f, indent=1)
 
 
 def load_run(checkpoint: str, device: str | None = None) -> tuple[Dreamer, RunConfig, dict]:
@@ -75,5 +121,6 @@ def load_run(checkpoint: str, device: str | None = None) -> tuple[Dreamer, RunCo
         saved = json.load(f)
     fields = {**saved["run"], "blackout": parse_blackout(saved["run"].get("blackout", "none"))}
     _, agent, run = setup_run(saved["run"]["env_id"], saved["preset"], device,
-                              core=saved.get("core"), run_fields=fields)
+                              core=saved.get("core"), run_fields=fields,
+                              settings=saved.get("settings"))
     return agent, run, load_checkpoint(agent, checkpoint)

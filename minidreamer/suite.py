@@ -52,14 +52,16 @@ if "MiniGrid-DoorKey-5x5-RGB-v0" not in gymnasium.registry:
 SUITE = {"CartPole-v1": 1, "Pendulum-v1": 1, "minidreamer.suite:MiniGrid-DoorKey-5x5-RGB-v0": 2,
          "minidreamer/Catch-v0": 1, "minidreamer/Dodge-v0": 1, "minidreamer/Road-v0": 1}
 COLUMNS = ("env", "seed", "steps", "updates", "train_minutes", "episodes", "return_mean",
-           "return_std", "positive", "greedy_mean", "greedy_std")
+           "return_std", "positive", "greedy_mean", "greedy_std", "settings")
 
 
 def suite_row(env_id: str, seed: int, preset_name: str | None, out_dir: str,
-              budget: float = 1.0, progress: bool = True) -> dict:
+              budget: float = 1.0, progress: bool = True, settings: list[str] | None = None
+              ) -> dict:
     """Train (or resume) one env at one seed in ``out_dir`` and score it: one row of the table.
 
-    ``budget``: env steps in multiples of the preset's for this env.
+    ``budget``: env steps in multiples of the preset's for this env. ``settings``: changes to
+    the preset's agent (``folder.apply_settings``, the CLI's ``--set``), the same for every env.
 
     ``return_*``: sampled actions (the policy as trained), ``greedy_*``: its mode; ``positive``:
     the fraction of sampled episodes with a return above 0 (Catch's catches, MiniGrid's
@@ -71,10 +73,10 @@ def suite_row(env_id: str, seed: int, preset_name: str | None, out_dir: str,
     from minidreamer.folder import setup_run, write_run_config
     from minidreamer.run import evaluate, train_agent
 
-    preset, agent, run = setup_run(env_id, preset_name, seed=seed)
+    preset, agent, run = setup_run(env_id, preset_name, seed=seed, settings=settings)
     if budget != 1:
         run = dataclasses.replace(run, steps=int(run.steps * budget))
-    write_run_config(out_dir, preset.name, run, {})
+    write_run_config(out_dir, preset.name, run, {}, settings)
     summary = train_agent(agent, run, out_dir, progress=progress)
     if summary["interrupted"]:
         raise KeyboardInterrupt(f"suite interrupted in {out_dir}; run it again to resume")
@@ -85,7 +87,7 @@ def suite_row(env_id: str, seed: int, preset_name: str | None, out_dir: str,
             "train_minutes": summary["seconds"] / 60, "episodes": len(sampled),
             "return_mean": float(sampled.mean()), "return_std": float(sampled.std()),
             "positive": float((sampled > 0).mean()), "greedy_mean": float(greedy.mean()),
-            "greedy_std": float(greedy.std())}
+            "greedy_std": float(greedy.std()), "settings": " ".join(settings or []) or "default"}
 
 
 def write_rows(path: str, rows: list[dict], command: str) -> None:
@@ -104,11 +106,13 @@ def write_rows(path: str, rows: list[dict], command: str) -> None:
 
 
 def run_suite(envs: list[str], seeds: list[int], preset_name: str | None, out_dir: str,
-              table: str, command: str, progress: bool = True) -> list[dict]:
+              table: str, command: str, progress: bool = True,
+              settings: list[str] | None = None) -> list[dict]:
     """Every env at every seed (``OUT/<env>/seed<k>``, resumed when present), row by row.
 
-    Rows of an env that ``table`` already holds for the same seed are kept, not retrained, so
-    an interrupted suite goes on where it stopped.
+    Rows of an env that ``table`` already holds for the same seed and ``settings`` are kept,
+    not retrained, so an interrupted suite goes on where it stopped. Give each set of
+    ``settings`` its own ``out_dir``: a run folder resumes whatever agent it holds.
 
     Introduced in: notebooks/06_your_env.ipynb
     """
@@ -121,15 +125,17 @@ def run_suite(envs: list[str], seeds: list[int], preset_name: str | None, out_di
     if os.path.exists(table):
         with open(table) as f:
             rows = [r for r in csv.DictReader(line for line in f if not line.startswith("#"))]
-    done = {(r["env"], int(r["seed"])) for r in rows}
+    label = " ".join(settings or []) or "default"
+    done = {(r["env"], int(r["seed"]), r.get("settings") or "default") for r in rows}
     for env_id in envs:
         for seed in seeds:
-            if (env_id, seed) in done:
+            if (env_id, seed, label) in done:
                 continue
             folder = os.path.join(out_dir, env_id.replace("/", "_").replace(":", "_"),
                                   f"seed{seed}")
             t0 = time.time()
-            rows.append(suite_row(env_id, seed, preset_name, folder, SUITE[env_id], progress))
+            rows.append(suite_row(env_id, seed, preset_name, folder, SUITE[env_id], progress,
+                                  settings))
             write_rows(table, rows, command)
             print(f"{env_id} seed {seed}: {float(rows[-1]['return_mean']):.2f} ± "
                   f"{float(rows[-1]['return_std']):.2f} sampled over {rows[-1]['episodes']} "
@@ -160,6 +166,7 @@ def from_args(args) -> dict:
     name = presets.load_preset(args.preset).name
     envs, table = args.envs or list(SUITE), args.table or os.path.join(args.out, "suite.csv")
     command = (f"python -m minidreamer suite --preset {name} --out {args.out} --table {table} "
-               f"--envs {' '.join(envs)} --seeds {' '.join(map(str, args.seeds))}")
-    rows = run_suite(envs, args.seeds, name, args.out, table, command)
+               f"--envs {' '.join(envs)} --seeds {' '.join(map(str, args.seeds))}"
+               + (f" --set {' '.join(args.set)}" if args.set else ""))
+    rows = run_suite(envs, args.seeds, name, args.out, table, command, settings=args.set)
     return {"table": table, "rows": len(rows), "summary": summarise(rows)}

@@ -202,6 +202,35 @@ def test_suite_command_writes_one_row_per_env_and_seed_and_keeps_them(tmp_path, 
         main(["suite", "--preset", "tiny", "--out", out, "--envs", "Nope-v0"])
 
 
+def test_set_changes_the_agent_is_kept_for_eval_and_names_a_bad_setting(tmp_path, capsys):
+    from minidreamer.folder import load_run
+
+    out = str(tmp_path / "run")
+    argv = ["train", "--env", "minidreamer/Catch-v0", "--preset", "tiny", "--out", out,
+            "--set", "world_model.prior_heads=1", "actor_critic.entropy=3e-4", "run.seq_len=4"]
+    assert main(argv) == 0
+    agent, run, _ = load_run(f"{out}/checkpoint.pt")  # what eval rebuilds
+    assert agent.config.world_model.prior_heads == 1.0 and run.seq_len == 4
+    assert agent.config.actor_critic.entropy == 3e-4
+    with pytest.raises(ValueError, match="differ"):  # the same folder without the changes
+        main(["train", "--env", "minidreamer/Catch-v0", "--preset", "tiny", "--out", out])
+    for bad, says in (("world_model.prior_heads=x", "prior_heads is a float"),
+                      ("world_model.nope=1", "PART one of world_model, rssm"),
+                      ("brain.size=3", "PART one of"), ("run.seq_len=2.5", "seq_len is a int"),
+                      ("world_model.prior_heads", "PART.FIELD=VALUE")):
+        with pytest.raises(ValueError, match=says):
+            main(["train", "--env", "minidreamer/Catch-v0", "--preset", "tiny",
+                  "--out", str(tmp_path / "bad"), "--set", bad])
+    assert not os.path.exists(tmp_path / "bad")  # refused before anything was written
+    table = str(tmp_path / "suite.csv")
+    suite = ["suite", "--preset", "tiny", "--out", str(tmp_path / "s"), "--table", table,
+             "--seeds", "0", "--envs", "minidreamer/Catch-v0"]
+    assert main(suite + ["--set", "world_model.prior_heads=1"]) == 0
+    with open(table) as f:
+        assert "--set world_model.prior_heads=1" in f.readline()
+        assert [r["settings"] for r in csv.DictReader(f)] == ["world_model.prior_heads=1"]
+
+
 def test_worldmodels_ships_v_and_m_and_evolves_c_in_the_shipped_dream(tmp_path, capsys):
     from minidreamer import presets
     from minidreamer.dream import dream_returns
