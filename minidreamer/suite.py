@@ -105,6 +105,21 @@ def write_rows(path: str, rows: list[dict], command: str) -> None:
     os.replace(tmp, path)
 
 
+def _key(row: dict) -> tuple:
+    return row["env"], int(row["seed"]), row.get("settings") or "default"
+
+
+def read_rows(path: str) -> list[dict]:
+    """The rows of a suite table (none if there is no file yet).
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return list(csv.DictReader(line for line in f if not line.startswith("#")))
+
+
 def run_suite(envs: list[str], seeds: list[int], preset_name: str | None, out_dir: str,
               table: str, command: str, progress: bool = True,
               settings: list[str] | None = None) -> list[dict]:
@@ -121,12 +136,9 @@ def run_suite(envs: list[str], seeds: list[int], preset_name: str | None, out_di
         raise ValueError(f"suite envs {unknown} are not in the suite; choose from {list(SUITE)}")
     if not seeds or min(seeds) < 0:
         raise ValueError(f"--seeds must be integers >= 0, got {seeds}")
-    rows = []
-    if os.path.exists(table):
-        with open(table) as f:
-            rows = [r for r in csv.DictReader(line for line in f if not line.startswith("#"))]
     label = " ".join(settings or []) or "default"
-    done = {(r["env"], int(r["seed"]), r.get("settings") or "default") for r in rows}
+    rows = read_rows(table)
+    done = {_key(r) for r in rows}
     for env_id in envs:
         for seed in seeds:
             if (env_id, seed, label) in done:
@@ -134,8 +146,9 @@ def run_suite(envs: list[str], seeds: list[int], preset_name: str | None, out_di
             folder = os.path.join(out_dir, env_id.replace("/", "_").replace(":", "_"),
                                   f"seed{seed}")
             t0 = time.time()
-            rows.append(suite_row(env_id, seed, preset_name, folder, SUITE[env_id], progress,
-                                  settings))
+            row = suite_row(env_id, seed, preset_name, folder, SUITE[env_id], progress, settings)
+            # rows another call wrote meanwhile (calls side by side on one table) are kept
+            rows = [r for r in read_rows(table) if _key(r) != _key(row)] + [row]
             write_rows(table, rows, command)
             print(f"{env_id} seed {seed}: {float(rows[-1]['return_mean']):.2f} ± "
                   f"{float(rows[-1]['return_std']):.2f} sampled over {rows[-1]['episodes']} "

@@ -231,6 +231,21 @@ def test_set_changes_the_agent_is_kept_for_eval_and_names_a_bad_setting(tmp_path
         assert [r["settings"] for r in csv.DictReader(f)] == ["world_model.prior_heads=1"]
 
 
+def test_two_suite_calls_side_by_side_keep_each_others_rows(tmp_path, monkeypatch):
+    from minidreamer import suite
+
+    table = str(tmp_path / "suite.csv")
+
+    def fake_row(env_id, seed, *args, **kwargs):  # another call finishes its row meanwhile
+        other = {c: "1" for c in suite.COLUMNS} | {"env": env_id, "seed": "9"}
+        suite.write_rows(table, suite.read_rows(table) + [other], "the other call")
+        return {c: "0" for c in suite.COLUMNS} | {"env": env_id, "seed": seed}
+
+    monkeypatch.setattr(suite, "suite_row", fake_row)
+    suite.run_suite(["CartPole-v1"], [3], "tiny", str(tmp_path / "s"), table, "this call")
+    assert sorted(r["seed"] for r in suite.read_rows(table)) == ["3", "9"]
+
+
 def test_worldmodels_ships_v_and_m_and_evolves_c_in_the_shipped_dream(tmp_path, capsys):
     from minidreamer import presets
     from minidreamer.dream import dream_returns
