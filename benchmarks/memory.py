@@ -15,6 +15,9 @@ e.g. ``run.seq_len=32 run.batch_size=8`` for segments that hold a taller episode
   agent run.
 * ``agent``: the whole agent trained by ``run.train_agent`` for ``--steps`` env steps on that
   task, then 100 greedy episodes (``caught``) and the same ``memory_check`` on its world model.
+  ``--warm PATH`` starts each run from a checkpoint (``{seed}`` in PATH is the seed), e.g. an
+  M = 1 run's for [DwT]'s warm start, inheriting ``--warm-parts`` (default: world model and
+  actor-critic; ``world_model``: a fresh actor and critic).
 
 Rows are appended to ``--csv`` (columns: kind, settings, seed, height, updates, steps, caught,
 landing, column_min, column_mean, minutes, column_by_step: the read-out at steps 1 .. height - 1).
@@ -32,7 +35,7 @@ import torch
 
 from minidreamer import experiments as X
 from minidreamer import presets
-from minidreamer.agent import Dreamer
+from minidreamer.agent import PARTS, Dreamer
 from minidreamer.folder import apply_settings
 from minidreamer.run import evaluate, train_agent
 from minidreamer.world_model import world_model_loss
@@ -88,18 +91,27 @@ def main():
     parser.add_argument("--steps", type=int, default=10_000)
     parser.add_argument("--runs", default="runs/memory", help="agent runs' folders")
     parser.add_argument("--csv", default="memory_probes.csv")
+    parser.add_argument("--warm", help="checkpoint to start from ({seed}: the seed)")
+    parser.add_argument("--warm-parts", nargs="+", default=list(PARTS), choices=PARTS)
     args = parser.parse_args()
+    if args.warm and args.kind != "agent":
+        raise SystemExit("--warm is for agent runs")
+    warm = [f"warm={'+'.join(args.warm_parts)}"] if args.warm else []
     for seed in args.seeds:
         config, run = configure(args.set, args.height, args.steps, seed)
         agent = X.make_agent(config, run, seed)
-        start, row = time.time(), {"kind": args.kind, "settings": " ".join(args.set) or "default",
-                                   "seed": seed, "height": args.height}
+        start, row = time.time(), {"kind": args.kind, "seed": seed, "height": args.height,
+                                   "settings": " ".join(args.set + warm) or "default"}
         if args.kind == "model":
             train_model_only(agent, run, args.updates, seed)
             row.update(updates=args.updates, steps="", caught="")
         else:
-            out = os.path.join(args.runs, f"{'_'.join(args.set) or 'default'}_h{args.height}"
-                               f"_s{seed}".replace("=", "").replace("transformer.", ""))
+            out = os.path.join(args.runs, f"{'_'.join(args.set + warm) or 'default'}"
+                               f"_h{args.height}_s{seed}".replace("=", "")
+                               .replace("transformer.", ""))
+            if args.warm:
+                agent = X.start(config, run, out, args.warm.format(seed=seed),
+                                tuple(args.warm_parts))
             summary = train_agent(agent, run, out, progress=False)
             if summary["interrupted"]:  # no row for a run cut short; rerun to resume it
                 raise SystemExit(f"interrupted at {summary['steps']} env steps; {out} keeps it")

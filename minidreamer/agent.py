@@ -251,16 +251,24 @@ def read_file(path: str, map_location=None, fix: str = "Delete it to start the r
                          f"corrupt. {fix}") from None
 
 
-def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = ()) -> dict:
+PARTS = ("world_model", "actor_critic")
+
+
+def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = (),
+                    parts: tuple[str, ...] = PARTS) -> dict:
     """Load a checkpoint into ``agent`` (``weights_only=True``); returns its extra entries.
 
     Refuses a checkpoint of another config or action space, naming the differing fields, except
     the unused core's (``transformer.*`` for the GRU, ``rssm.*`` for the transformer) and those
     in ``may_differ`` (e.g. ``"transformer.memory_length"``: [DwT]'s warm start of a
-    memory-40 model from a memory-1 one; the weights have the same shapes).
+    memory-40 model from a memory-1 one; the weights have the same shapes). ``parts``: which
+    networks (with their optimisers) to load; ``("world_model",)`` keeps ``agent``'s fresh
+    actor and critic (a warm start of the world model alone).
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
+    if not parts or set(parts) - set(PARTS):
+        raise ValueError(f"parts={parts!r}: name one or both of {PARTS}")
     if not os.path.exists(path):
         raise FileNotFoundError(f"no checkpoint at {path!r}")
     data = read_file(path, agent.device)
@@ -284,11 +292,13 @@ def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = ())
                          f"spaces (saved -> this agent); differing fields:\n  "
                          + "\n  ".join(diffs))
     ac = agent.actor_critic
-    agent.world_model.load_state_dict(data["world_model"])
-    ac.load_state_dict(data["actor_critic"])
-    agent.wm_opt.load_state_dict(data["wm_opt"])
-    ac.actor_opt.load_state_dict(data["actor_opt"])
-    ac.critic_opt.load_state_dict(data["critic_opt"])
+    if "world_model" in parts:
+        agent.world_model.load_state_dict(data["world_model"])
+        agent.wm_opt.load_state_dict(data["wm_opt"])
+    if "actor_critic" in parts:
+        ac.load_state_dict(data["actor_critic"])
+        ac.actor_opt.load_state_dict(data["actor_opt"])
+        ac.critic_opt.load_state_dict(data["critic_opt"])
     agent.reset_state()
     known = {"config", "world_model", "actor_critic", "wm_opt", "actor_opt", "critic_opt",
              "action_space", "obs_shape"}

@@ -30,7 +30,7 @@ import os
 import numpy as np
 import torch
 
-from minidreamer.agent import AgentConfig, Dreamer, load_checkpoint
+from minidreamer.agent import PARTS, AgentConfig, Dreamer, load_checkpoint
 from minidreamer.envs import GrowingBlackout, make_env
 from minidreamer.run import RunConfig, evaluate, read_metrics, train_agent
 from minidreamer.world_model import open_loop
@@ -105,31 +105,34 @@ def make_agent(config: AgentConfig, run: RunConfig, seed: int | None = None) -> 
     return Dreamer(config, env.observation_space, env.action_space)
 
 
-def start(config: AgentConfig, run: RunConfig, out_dir: str,
-          warm_start: str | None = None) -> Dreamer:
+def start(config: AgentConfig, run: RunConfig, out_dir: str, warm_start: str | None = None,
+          warm_parts: tuple[str, ...] = PARTS) -> Dreamer:
     """The agent a run in ``out_dir`` starts from: fresh, or warm-started.
 
     ``warm_start``: the checkpoint of a model with another memory length whose weights (and
     optimiser states) the run starts from, as [DwT] started M = 40 from M = 1. Used only when
     ``out_dir`` has no checkpoint of its own yet (``train_agent`` then resumes from that).
+    ``warm_parts``: what is inherited, ``("world_model",)`` for the world model alone with a
+    fresh actor and critic (``agent.load_checkpoint``'s ``parts``).
 
     Introduced in: notebooks/04_transformer.ipynb
     """
     agent = make_agent(config, run)
     if warm_start is not None and not os.path.exists(os.path.join(out_dir, "checkpoint.pt")):
-        load_checkpoint(agent, warm_start, may_differ=("transformer.memory_length",))
+        load_checkpoint(agent, warm_start, may_differ=("transformer.memory_length",),
+                        parts=warm_parts)
     return agent
 
 
 def train(config: AgentConfig, run: RunConfig, out_dir: str, warm_start: str | None = None,
-          progress: bool = True) -> tuple[Dreamer, dict]:
+          progress: bool = True, warm_parts: tuple[str, ...] = PARTS) -> tuple[Dreamer, dict]:
     """Train (or resume, or, when finished, just load) the agent of ``start`` in ``out_dir``.
 
     Returns the agent and ``train_agent``'s summary.
 
     Introduced in: notebooks/04_transformer.ipynb
     """
-    agent = start(config, run, out_dir, warm_start)
+    agent = start(config, run, out_dir, warm_start, warm_parts)
     return agent, train_agent(agent, run, out_dir, progress=progress)
 
 

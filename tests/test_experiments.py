@@ -101,6 +101,29 @@ def test_warm_start_loads_the_short_memory_weights(tmp_path):
         assert torch.equal(a, b), k
 
 
+def test_warm_start_of_the_world_model_alone_keeps_a_fresh_actor_and_critic(tmp_path):
+    run = X.memory_task(TINY)
+    short = X.make_agent(X.core(TINY.agent, "transformer", memory_length=1), run)
+    with torch.no_grad():  # a trained parent's actor and critic differ from a fresh one's
+        for p in short.actor_critic.parameters():
+            p.add_(1.0)
+    path = str(tmp_path / "short.pt")
+    save_checkpoint(short, path)
+    config = X.core(TINY.agent, "transformer", TINY.long_memory)
+    long = X.start(config, run, str(tmp_path / "l"), warm_start=path,
+                   warm_parts=("world_model",))
+    fresh = X.make_agent(config, run)
+    for (k, a), b in zip(short.world_model.state_dict().items(),
+                         long.world_model.state_dict().values()):
+        assert torch.equal(a, b), k
+    for (k, a), b in zip(fresh.actor_critic.state_dict().items(),
+                         long.actor_critic.state_dict().values()):
+        assert torch.equal(a, b), k
+    assert not long.actor_critic.actor_opt.state_dict()["state"]
+    with pytest.raises(ValueError, match="parts=\\('critic',\\): name one or both of"):
+        X.start(config, run, str(tmp_path / "m"), warm_start=path, warm_parts=("critic",))
+
+
 def test_memory_task_trains_every_core_and_scores_each_height(tmp_path):
     run = dataclasses.replace(X.memory_task(TINY), steps=40, prefill=20, eval_every=40)
     for dynamics, memory in (("gru", None), ("transformer", 1)):
