@@ -160,7 +160,7 @@ def suite(args) -> dict:
 
 
 REPLAY_CHOICES = ("uniform", "episode-starts", "with-eval")  # RunConfig.replay, with dashes
-SET_HELP = ("changes to the preset's agent or run, e.g. world_model.prior_heads=1 "
+SET_HELP = ("changes to the preset's agent or run, e.g. world_model.prior_heads=0 "
             "actor_critic.entropy=3e-4 run.train_ratio=64 (PART: world_model, rssm, "
             "actor_critic, transformer, run); kept in the run's config.json")
 ABLATION_NAMES = ("baseline", "no_decoder", "episode_starts", "with_eval")  # pacman.ABLATIONS

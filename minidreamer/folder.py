@@ -29,7 +29,7 @@ def apply_settings(agent_config, run: RunConfig, settings: list[str] | None):
 
     PART is one of ``SETTING_PARTS`` (an ``AgentConfig`` part, or ``run`` for the RunConfig);
     VALUE is read as the field's type (a bool from 0/1/true/false). E.g.
-    ``world_model.prior_heads=1``, ``actor_critic.entropy=3e-4``, ``run.train_ratio=64``.
+    ``world_model.prior_heads=0``, ``actor_critic.entropy=3e-4``, ``run.train_ratio=64``.
     Returns ``(agent_config, run)``; a bad setting raises ValueError naming it.
 
     Introduced in: notebooks/06_your_env.ipynb
@@ -41,7 +41,7 @@ def apply_settings(agent_config, run: RunConfig, settings: list[str] | None):
         if not value or part not in SETTING_PARTS or not hasattr(sub, field):
             raise ValueError(f"--set {setting!r}: expected PART.FIELD=VALUE with PART one of "
                              f"{', '.join(SETTING_PARTS)} and FIELD one of its config's fields "
-                             f"(e.g. world_model.prior_heads=1, run.seq_len=32)")
+                             f"(e.g. world_model.prior_heads=0, run.seq_len=32)")
         old = getattr(sub, field)
         try:
             if isinstance(old, bool):

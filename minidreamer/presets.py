@@ -127,7 +127,8 @@ def tiny() -> Preset:
                     checkpoint_every=120)
     # The tiny games' agent sees its pixels as small's Catch agent does (black at 0, flat decoder)
     catch_agent = dataclasses.replace(agent, world_model=dataclasses.replace(
-        agent.world_model, pixel_offset=0.0, decoder_zero_init=True, vector_scale=True))
+        agent.world_model, pixel_offset=0.0, decoder_zero_init=True, vector_scale=True,
+        prior_heads=1.0))
     default = dataclasses.replace(run, size=None, steps=60, prefill=20, eval_every=60)
     dreamer = {"*": DreamerRun(catch_agent, default),
                "minidreamer/*": DreamerRun(catch_agent, run), "ALE/*": DreamerRun(
@@ -196,13 +197,22 @@ def small() -> Preset:
     # Pendulum (seed 0, 20k env steps) the 10-step agent was at -726 after 4000 steps and -211
     # after 9000, the 15-step one at -443 and -123; so the default keeps [DV3]'s 15. A fourth
     # departure for vector observations, vector_scale (WorldModel's reconstruction_error).
+    # A fifth, prior_heads = 1 (#22: the reward and continue losses also on the prior's
+    # features; world_model_loss says why), measured at three seeds or more before it became
+    # the default: the memory task (occluded Catch, height 9, 10,000 env steps, 100 greedy
+    # episodes) GRU 1.00 / 0.98 / 0.98 (0.99 / 0.76 / 1.00 without), transformer M = 16 0.71 /
+    # 0.98 / 0.95 (0.82 / 0.69 / 0.63); the suite (data/suite_small.csv against the agent before,
+    # data/suite_prior_heads0_small.csv) CartPole mean 443 over five seeds (384), Pendulum -155
+    # / -168 / -217 / -154 / -151 (-170 / -166 / -156 / -155 / -156: one seed worse, mean -169
+    # against -161), MiniGrid, Catch, Dodge and Road no worse.
     # Its transformer core (notebook 04, `--dynamics transformer`) departs from [DwT] twice,
     # found by #22's probes on occluded Catch (benchmarks/memory.py, data/README.md): plain
     # pre-LN residual sums instead of GTrXL's gates, and the core's learning rate warmed up over
     # its first 200 updates. See notebook 04's closing section for the probe table.
     default_agent = dataclasses.replace(
         agent, world_model=dataclasses.replace(agent.world_model, lr=3e-3, pixel_offset=0.0,
-                                               decoder_zero_init=True, vector_scale=True),
+                                               decoder_zero_init=True, vector_scale=True,
+                                               prior_heads=1.0),
         actor_critic=dataclasses.replace(agent.actor_critic, entropy=3e-3),
         transformer=dataclasses.replace(agent.transformer, gated=False, warmup=200))
     catch_dreamer = dataclasses.replace(catch, steps=6000, eval_every=500)

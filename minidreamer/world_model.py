@@ -72,7 +72,8 @@ class WorldModelConfig:
     terminal_weight: float = 1.0
     dynamics: str = "gru"  # the core: "gru" (RSSM, [DV3]) or "transformer" ([DwT], notebook 04)
     # The reward and continue losses again on the prior's features (h_t, z_hat_t ~ p), times
-    # this; 0 = [DV3] (posterior features only). See ``world_model_loss``.
+    # this; 0 = [DV3] (posterior features only); the default agent sets 1 (presets.small says
+    # why). See ``world_model_loss``.
     prior_heads: float = 0.0
 
     def __post_init__(self):

@@ -207,10 +207,10 @@ def test_set_changes_the_agent_is_kept_for_eval_and_names_a_bad_setting(tmp_path
 
     out = str(tmp_path / "run")
     argv = ["train", "--env", "minidreamer/Catch-v0", "--preset", "tiny", "--out", out,
-            "--set", "world_model.prior_heads=1", "actor_critic.entropy=3e-4", "run.seq_len=4"]
+            "--set", "world_model.prior_heads=0.5", "actor_critic.entropy=3e-4", "run.seq_len=4"]
     assert main(argv) == 0
     agent, run, _ = load_run(f"{out}/checkpoint.pt")  # what eval rebuilds
-    assert agent.config.world_model.prior_heads == 1.0 and run.seq_len == 4
+    assert agent.config.world_model.prior_heads == 0.5 and run.seq_len == 4
     assert agent.config.actor_critic.entropy == 3e-4
     with pytest.raises(ValueError, match="differ"):  # the same folder without the changes
         main(["train", "--env", "minidreamer/Catch-v0", "--preset", "tiny", "--out", out])
@@ -225,10 +225,10 @@ def test_set_changes_the_agent_is_kept_for_eval_and_names_a_bad_setting(tmp_path
     table = str(tmp_path / "suite.csv")
     suite = ["suite", "--preset", "tiny", "--out", str(tmp_path / "s"), "--table", table,
              "--seeds", "0", "--envs", "minidreamer/Catch-v0"]
-    assert main(suite + ["--set", "world_model.prior_heads=1"]) == 0
+    assert main(suite + ["--set", "world_model.prior_heads=0"]) == 0
     with open(table) as f:
-        assert "--set world_model.prior_heads=1" in f.readline()
-        assert [r["settings"] for r in csv.DictReader(f)] == ["world_model.prior_heads=1"]
+        assert "--set world_model.prior_heads=0" in f.readline()
+        assert [r["settings"] for r in csv.DictReader(f)] == ["world_model.prior_heads=0"]
 
 
 def test_two_suite_calls_side_by_side_keep_each_others_rows(tmp_path, monkeypatch):
