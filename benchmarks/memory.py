@@ -99,19 +99,19 @@ def main():
     warm = [f"warm={'+'.join(args.warm_parts)}"] if args.warm else []
     for seed in args.seeds:
         config, run = configure(args.set, args.height, args.steps, seed)
-        agent = X.make_agent(config, run, seed)
         start, row = time.time(), {"kind": args.kind, "seed": seed, "height": args.height,
                                    "settings": " ".join(args.set + warm) or "default"}
         if args.kind == "model":
+            agent = X.make_agent(config, run, seed)
             train_model_only(agent, run, args.updates, seed)
             row.update(updates=args.updates, steps="", caught="")
         else:
             out = os.path.join(args.runs, f"{'_'.join(args.set + warm) or 'default'}"
                                f"_h{args.height}_s{seed}".replace("=", "")
                                .replace("transformer.", ""))
-            if args.warm:
-                agent = X.start(config, run, out, args.warm.format(seed=seed),
-                                tuple(args.warm_parts))
+            # run.seed is the seed; a warm start loads only into a folder with no checkpoint
+            agent = X.start(config, run, out, args.warm and args.warm.format(seed=seed),
+                            tuple(args.warm_parts))
             summary = train_agent(agent, run, out, progress=False)
             if summary["interrupted"]:  # no row for a run cut short; rerun to resume it
                 raise SystemExit(f"interrupted at {summary['steps']} env steps; {out} keeps it")
