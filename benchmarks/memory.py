@@ -17,7 +17,8 @@ e.g. ``run.seq_len=32 run.batch_size=8`` for segments that hold a taller episode
   task, then 100 greedy episodes (``caught``) and the same ``memory_check`` on its world model.
   ``--warm PATH`` starts each run from a checkpoint (``{seed}`` in PATH is the seed), e.g. an
   M = 1 run's for [DwT]'s warm start, inheriting ``--warm-parts`` (default: world model and
-  actor-critic; ``world_model``: a fresh actor and critic).
+  actor-critic; ``world_model``: a fresh actor and critic), with their optimisers' states unless
+  ``--fresh-optimisers`` (then the transformer core's warm-up runs again).
 
 Rows are appended to ``--csv`` (columns: kind, settings, seed, height, updates, steps, caught,
 landing, column_min, column_mean, minutes, column_by_step: the read-out at steps 1 .. height - 1).
@@ -93,10 +94,13 @@ def main():
     parser.add_argument("--csv", default="memory_probes.csv")
     parser.add_argument("--warm", help="checkpoint to start from ({seed}: the seed)")
     parser.add_argument("--warm-parts", nargs="+", default=list(PARTS), choices=PARTS)
+    parser.add_argument("--fresh-optimisers", action="store_true",
+                        help="a warm start loads the weights only: fresh Adam, a new warm-up")
     args = parser.parse_args()
     if args.warm and args.kind != "agent":
         raise SystemExit("--warm is for agent runs")
-    warm = [f"warm={'+'.join(args.warm_parts)}"] if args.warm else []
+    warm = ([f"warm={'+'.join(args.warm_parts)}"] + ["fresh_optimisers"] * args.fresh_optimisers
+            if args.warm else [])
     for seed in args.seeds:
         config, run = configure(args.set, args.height, args.steps, seed)
         start, row = time.time(), {"kind": args.kind, "seed": seed, "height": args.height,
@@ -111,7 +115,7 @@ def main():
                                .replace("transformer.", ""))
             # run.seed is the seed; a warm start loads only into a folder with no checkpoint
             agent = X.start(config, run, out, args.warm and args.warm.format(seed=seed),
-                            tuple(args.warm_parts))
+                            tuple(args.warm_parts), not args.fresh_optimisers)
             summary = train_agent(agent, run, out, progress=False)
             if summary["interrupted"]:  # no row for a run cut short; rerun to resume it
                 raise SystemExit(f"interrupted at {summary['steps']} env steps; {out} keeps it")

@@ -255,7 +255,7 @@ PARTS = ("world_model", "actor_critic")
 
 
 def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = (),
-                    parts: tuple[str, ...] = PARTS) -> dict:
+                    parts: tuple[str, ...] = PARTS, optimisers: bool = True) -> dict:
     """Load a checkpoint into ``agent`` (``weights_only=True``); returns its extra entries.
 
     Refuses a checkpoint of another config or action space, naming the differing fields, except
@@ -263,7 +263,9 @@ def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = (),
     in ``may_differ`` (e.g. ``"transformer.memory_length"``: [DwT]'s warm start of a
     memory-40 model from a memory-1 one; the weights have the same shapes). ``parts``: which
     networks (with their optimisers) to load; ``("world_model",)`` keeps ``agent``'s fresh
-    actor and critic (a warm start of the world model alone).
+    actor and critic (a warm start of the world model alone). ``optimisers=False`` loads the
+    weights of those parts and keeps ``agent``'s fresh optimisers (so a transformer core's
+    warm-up, counted by Adam's step, runs again).
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
@@ -294,11 +296,13 @@ def load_checkpoint(agent: Dreamer, path: str, may_differ: tuple[str, ...] = (),
     ac = agent.actor_critic
     if "world_model" in parts:
         agent.world_model.load_state_dict(data["world_model"])
-        agent.wm_opt.load_state_dict(data["wm_opt"])
+        if optimisers:
+            agent.wm_opt.load_state_dict(data["wm_opt"])
     if "actor_critic" in parts:
         ac.load_state_dict(data["actor_critic"])
-        ac.actor_opt.load_state_dict(data["actor_opt"])
-        ac.critic_opt.load_state_dict(data["critic_opt"])
+        if optimisers:
+            ac.actor_opt.load_state_dict(data["actor_opt"])
+            ac.critic_opt.load_state_dict(data["critic_opt"])
     agent.reset_state()
     known = {"config", "world_model", "actor_critic", "wm_opt", "actor_opt", "critic_opt",
              "action_space", "obs_shape"}

@@ -106,33 +106,35 @@ def make_agent(config: AgentConfig, run: RunConfig, seed: int | None = None) -> 
 
 
 def start(config: AgentConfig, run: RunConfig, out_dir: str, warm_start: str | None = None,
-          warm_parts: tuple[str, ...] = PARTS) -> Dreamer:
+          warm_parts: tuple[str, ...] = PARTS, warm_optimisers: bool = True) -> Dreamer:
     """The agent a run in ``out_dir`` starts from: fresh, or warm-started.
 
     ``warm_start``: the checkpoint of a model with another memory length whose weights (and
     optimiser states) the run starts from, as [DwT] started M = 40 from M = 1. Used only when
     ``out_dir`` has no checkpoint of its own yet (``train_agent`` then resumes from that).
     ``warm_parts``: what is inherited, ``("world_model",)`` for the world model alone with a
-    fresh actor and critic (``agent.load_checkpoint``'s ``parts``).
+    fresh actor and critic (``agent.load_checkpoint``'s ``parts``); ``warm_optimisers=False``:
+    their weights with fresh optimisers, so the core's warm-up runs again.
 
     Introduced in: notebooks/04_transformer.ipynb
     """
     agent = make_agent(config, run)
     if warm_start is not None and not os.path.exists(os.path.join(out_dir, "checkpoint.pt")):
         load_checkpoint(agent, warm_start, may_differ=("transformer.memory_length",),
-                        parts=warm_parts)
+                        parts=warm_parts, optimisers=warm_optimisers)
     return agent
 
 
 def train(config: AgentConfig, run: RunConfig, out_dir: str, warm_start: str | None = None,
-          progress: bool = True, warm_parts: tuple[str, ...] = PARTS) -> tuple[Dreamer, dict]:
+          progress: bool = True, warm_parts: tuple[str, ...] = PARTS,
+          warm_optimisers: bool = True) -> tuple[Dreamer, dict]:
     """Train (or resume, or, when finished, just load) the agent of ``start`` in ``out_dir``.
 
     Returns the agent and ``train_agent``'s summary.
 
     Introduced in: notebooks/04_transformer.ipynb
     """
-    agent = start(config, run, out_dir, warm_start, warm_parts)
+    agent = start(config, run, out_dir, warm_start, warm_parts, warm_optimisers)
     return agent, train_agent(agent, run, out_dir, progress=progress)
 
 

@@ -120,6 +120,16 @@ def test_warm_start_of_the_world_model_alone_keeps_a_fresh_actor_and_critic(tmp_
                          long.actor_critic.state_dict().values()):
         assert torch.equal(a, b), k
     assert not long.actor_critic.actor_opt.state_dict()["state"]
+    for p in short.world_model.parameters():  # a parent whose Adam has taken a step
+        p.grad = torch.zeros_like(p)
+    short.wm_opt.step()
+    save_checkpoint(short, path)
+    inherits = X.start(config, run, str(tmp_path / "a"), warm_start=path)
+    assert int(next(iter(inherits.wm_opt.state_dict()["state"].values()))["step"]) == 1
+    weights = X.start(config, run, str(tmp_path / "w"), warm_start=path, warm_optimisers=False)
+    assert not weights.wm_opt.state_dict()["state"]  # fresh Adam: the core's warm-up runs again
+    assert all(torch.equal(a, b) for a, b in zip(short.world_model.parameters(),
+                                                 weights.world_model.parameters()))
     with pytest.raises(ValueError, match="parts=\\('critic',\\): name one or both of"):
         X.start(config, run, str(tmp_path / "m"), warm_start=path, warm_parts=("critic",))
 
