@@ -75,10 +75,6 @@ class WorldModelConfig:
     # this; 0 = [DV3] (posterior features only); the default agent sets 1 (presets.small says
     # why). See ``world_model_loss``.
     prior_heads: float = 0.0
-    # K > 0: one more head, on the prior's features, predicts the sum of the next K rewards of
-    # the replayed segment (an auxiliary loss, unused in the dream); 0 = [DV3]. See
-    # ``lookahead_targets``.
-    lookahead: int = 0
 
     def __post_init__(self):
         if self.dynamics not in DYNAMICS:
@@ -92,10 +88,6 @@ class WorldModelConfig:
         if not 0.0 <= self.prior_heads <= 10.0:
             raise ValueError(f"WorldModelConfig.prior_heads must be in [0, 10] (0: [DV3], the "
                              f"heads learn from the posterior only), got {self.prior_heads}")
-        if not isinstance(self.lookahead, int) or not 0 <= self.lookahead <= 1000:
-            raise ValueError(f"WorldModelConfig.lookahead must be an int in 0..1000 (0: no "
-                             f"look-ahead head; K: the sum of the next K rewards), got "
-                             f"{self.lookahead!r}")
         if self.terminal_weight < 1.0:
             raise ValueError(f"WorldModelConfig.terminal_weight must be >= 1 (1 weighs terminal "
                              f"steps like the others), got {self.terminal_weight}")
@@ -143,10 +135,6 @@ class WorldModel(nn.Module):
         # [DV3] zero-initialised output layers: the first predictions are 0 reward, p(cont)=0.5.
         nn.init.zeros_(self.reward_head.net[-1].weight)
         nn.init.zeros_(self.reward_head.net[-1].bias)
-        if c.lookahead:  # only then, so checkpoints of models without it load as before
-            self.lookahead_head = MLP(feat, c.num_bins, c.mlp_units, c.mlp_layers)
-            nn.init.zeros_(self.lookahead_head.net[-1].weight)
-            nn.init.zeros_(self.lookahead_head.net[-1].bias)
         self.register_buffer("bins", twohot_bins(c.num_bins), persistent=False)
 
     def preprocess(self, obs: torch.Tensor) -> torch.Tensor:
@@ -226,49 +214,13 @@ def world_model_loss(model: WorldModel, obs, action, reward, is_first, is_termin
             model.reward_head(pfeat), symlog(reward), model.bins).mean()
         terms["loss_cont"] = terms["loss_cont"] + c.prior_heads * cont_loss(model, pfeat,
                                                                             is_terminal)
-    if c.lookahead:
-        # NOTE: a departure from [DV3], our own (an auxiliary target like UNREAL's reward
-        # prediction or MuZero's multi-step one, but without actions). prior_heads asks h_t for
-        # the reward at t; a reward further ahead is asked of h_t by nothing, and the
-        # transformer's h_t need not hold what only a later step uses: that step's query can look
-        # back at the old token itself. The actor reads h_t in between (notebook 04: a hidden
-        # ball 15 steps ahead). This head asks h_t for the rewards of the next K steps.
-        pfeat = torch.cat([prior.deter, prior.stoch.detach().flatten(-2)], -1)  # (B, T, F)
-        target, valid = lookahead_targets(reward, is_first, is_terminal, c.lookahead)
-        terms["loss_lookahead"] = weighted_mean(twohot_loss(
-            model.lookahead_head(pfeat), symlog(target), model.bins), valid.float())
     # [DV3 Eq. 5] KL balancing with free bits
     loss_dyn, loss_rep = kl_balance(post.logits, prior.logits, c.free_nats)
     terms["loss_dyn"], terms["loss_rep"] = weighted_mean(loss_dyn, seen), weighted_mean(loss_rep,
                                                                                        seen)
     loss_pred = terms["loss_image"] + terms["loss_reward"] + terms["loss_cont"]
-    loss_pred = loss_pred + terms.get("loss_lookahead", 0.0)
     loss = c.beta_pred * loss_pred + c.beta_dyn * terms["loss_dyn"] + c.beta_rep * terms["loss_rep"]
     return loss, {**terms, "loss": loss}, post
-
-
-def lookahead_targets(reward, is_first, is_terminal, steps: int):
-    """The sum of the rewards at t .. t+steps-1 of each step's own episode, and where it is known.
-
-    A sum stops after a terminal step or before an ``is_first``. It is known (``valid``) where
-    the segment holds all its steps or the episode ends inside it; near the segment's end it is
-    not, and those steps are left out of the loss.
-
-    Shapes: ``(B, T)`` each -> target ``(B, T)`` float, valid ``(B, T)`` bool.
-
-    Introduced in: notebooks/04_transformer.ipynb
-    """
-    T = reward.shape[1]
-
-    def ahead(x, k):  # x[:, t + k] at t, zero (False) past the segment's end
-        return torch.cat([x[:, k:], torch.zeros_like(x[:, :k])], 1)
-
-    target, alive = reward.float().clone(), torch.ones_like(is_first, dtype=torch.bool)
-    for k in range(1, steps):
-        alive = alive & ~ahead(is_terminal.bool(), k - 1) & ~ahead(is_first.bool(), k)
-        target = target + torch.where(alive, ahead(reward.float(), k), 0.0)
-    fits = torch.arange(T, device=reward.device) + steps <= T  # (T,)
-    return target, fits | ~alive
 
 
 def cont_loss(model: WorldModel, feat: torch.Tensor, is_terminal: torch.Tensor) -> torch.Tensor:

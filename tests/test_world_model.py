@@ -6,8 +6,8 @@ from gymnasium import spaces
 
 from minidreamer.planner import CEMPlanner, PlannerConfig
 from minidreamer.rssm import RSSMConfig
-from minidreamer.world_model import (WorldModel, WorldModelConfig, lookahead_targets, open_loop,
-                                      to_observation, world_model_loss)
+from minidreamer.world_model import (WorldModel, WorldModelConfig, open_loop, to_observation,
+                                      world_model_loss)
 
 TINY_WM = WorldModelConfig(cnn_depth=4, mlp_units=32, mlp_layers=1, num_bins=31, lr=1e-3)
 TINY_RSSM = RSSMConfig(deter_size=32, stoch_vars=4, stoch_classes=4, hidden=32)
@@ -223,36 +223,3 @@ def test_prior_heads_adds_the_heads_losses_on_the_prior_features(dynamics):
         assert terms["loss_cont"].item() == pytest.approx((1 + w) * np.log(2))
     with pytest.raises(ValueError, match="prior_heads must be in"):
         WorldModelConfig(prior_heads=-1.0)
-
-
-def test_lookahead_targets_sum_the_next_rewards_of_each_episode():
-    # One segment of 7 steps: an episode ends (terminal) at step 2, the next starts at 3, and the
-    # segment stops inside it. Rewards 1, 2, 4, ... make each sum name its steps.
-    reward = torch.tensor([[1.0, 2, 4, 8, 16, 32, 64]])
-    is_terminal = torch.tensor([[0, 0, 1, 0, 0, 0, 0]], dtype=torch.bool)
-    is_first = torch.tensor([[1, 0, 0, 1, 0, 0, 0]], dtype=torch.bool)
-    target, valid = lookahead_targets(reward, is_first, is_terminal, 3)
-    assert target.tolist() == [[7, 6, 4, 56, 112, 96, 64]]
-    # steps 0-2 end inside the segment, 3 and 4 have all three steps; 5 and 6 are cut off
-    assert valid.tolist() == [[True, True, True, True, True, False, False]]
-    target, valid = lookahead_targets(reward, is_first, is_terminal, 1)  # K = 1: the reward
-    assert torch.equal(target, reward) and bool(valid.all())
-
-
-@pytest.mark.parametrize("dynamics", ["gru", "transformer"])
-def test_the_lookahead_head_learns_from_the_prior_features_and_h(dynamics):
-    batch = image_batch(T=6)
-    torch.manual_seed(0)
-    config = WorldModelConfig(**{**TINY_WM.__dict__, "lookahead": 3, "dynamics": dynamics})
-    wm = WorldModel(config, (1, 16, 16), 3, TINY_RSSM)
-    terms = world_model_loss(wm, **batch)[1]
-    # zero output layer: uniform over the bins, two-hot CE = ln N whatever the target
-    assert terms["loss_lookahead"].item() == pytest.approx(np.log(TINY_WM.num_bins))
-    torch.nn.init.normal_(wm.lookahead_head.net[-1].weight)
-    loss = world_model_loss(wm, **batch)[1]["loss_lookahead"]
-    core = [p for p in wm.dynamics.parameters() if p.requires_grad]
-    grads = torch.autograd.grad(loss, core, allow_unused=True)
-    assert any(g is not None and g.abs().sum() > 0 for g in grads)  # it reaches the core (h)
-    assert not hasattr(WorldModel(TINY_WM, (1, 16, 16), 3, TINY_RSSM), "lookahead_head")
-    with pytest.raises(ValueError, match="lookahead must be an int in 0..1000"):
-        WorldModelConfig(lookahead=-1)
