@@ -99,6 +99,8 @@ def main():
     args = parser.parse_args()
     if args.warm and args.kind != "agent":
         raise SystemExit("--warm is for agent runs")
+    if args.fresh_optimisers and not args.warm:
+        raise SystemExit("--fresh-optimisers is for a warm start: give --warm PATH too")
     warm = ([f"warm={'+'.join(args.warm_parts)}"] + ["fresh_optimisers"] * args.fresh_optimisers
             if args.warm else [])
     for seed in args.seeds:
