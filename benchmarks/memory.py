@@ -9,7 +9,8 @@ notebooks 03 and 04 and the CLI) with ``--set part.field=value`` changes, e.g.
 e.g. ``run.seq_len=32 run.batch_size=8`` for segments that hold a taller episode).
 
 * ``model``: the world model alone, trained for ``--updates`` on segments of 1500 random-action
-  episodes of occluded Catch (``--height``, default 9: 7 steps with the ball hidden); then
+  episodes of occluded Catch (``--height``, default 9: 7 steps with the ball hidden; ``--rows``
+  draws a tall board in fewer rows, so its ball stays visible, see ``CatchEnv``); then
   ``experiments.memory_check``: the landing reward's sign dreamed from frame 0, and the ball's
   column read from h at each hidden step. Seconds to a minute a row; screens a change before an
   agent run.
@@ -45,12 +46,13 @@ FIELDS = ["kind", "settings", "seed", "height", "updates", "steps", "caught", "l
           "column_min", "column_mean", "minutes", "column_by_step"]
 
 
-def configure(changes: list[str], height: int, steps: int, seed: int):
+def configure(changes: list[str], height: int, steps: int, seed: int, rows: int | None = None):
     """The default agent's config and a run of occluded Catch, with ``changes`` applied."""
+    board = {"height": height, "occluded": True, **({"rows": rows} if rows else {})}
     config, run = presets.small().dreamer_for("minidreamer/Catch-v0")
     run = dataclasses.replace(run, steps=steps, seed=seed, eval_every=max(steps // 5, 1),
                               eval_episodes=10, checkpoint_every=steps,
-                              env_kwargs={"height": height, "occluded": True})
+                              env_kwargs=board)
     try:
         return apply_settings(config, run, changes)
     except ValueError as error:
@@ -88,6 +90,7 @@ def main():
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--set", nargs="*", default=[], metavar="PART.FIELD=VALUE")
     parser.add_argument("--height", type=int, default=9)
+    parser.add_argument("--rows", type=int, help="draw the board in this many rows (CatchEnv)")
     parser.add_argument("--updates", type=int, default=500)
     parser.add_argument("--steps", type=int, default=10_000)
     parser.add_argument("--runs", default="runs/memory", help="agent runs' folders")
@@ -104,15 +107,16 @@ def main():
     warm = ([f"warm={'+'.join(args.warm_parts)}"] + ["fresh_optimisers"] * args.fresh_optimisers
             if args.warm else [])
     for seed in args.seeds:
-        config, run = configure(args.set, args.height, args.steps, seed)
+        config, run = configure(args.set, args.height, args.steps, seed, args.rows)
+        board = [f"rows={args.rows}"] if args.rows else []  # said in the settings column
         start, row = time.time(), {"kind": args.kind, "seed": seed, "height": args.height,
-                                   "settings": " ".join(args.set + warm) or "default"}
+                                   "settings": " ".join(board + args.set + warm) or "default"}
         if args.kind == "model":
             agent = X.make_agent(config, run, seed)
             train_model_only(agent, run, args.updates, seed)
             row.update(updates=args.updates, steps="", caught="")
         else:
-            out = os.path.join(args.runs, f"{'_'.join(args.set + warm) or 'default'}"
+            out = os.path.join(args.runs, f"{'_'.join(board + args.set + warm) or 'default'}"
                                f"_h{args.height}_s{seed}".replace("=", "")
                                .replace("transformer.", ""))
             # run.seed is the seed; a warm start loads only into a folder with no checkpoint

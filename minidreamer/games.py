@@ -97,24 +97,35 @@ class CatchEnv(PixelEnv):
     Notebook 04's memory task: the agent must remember the column it saw for ``height - 2``
     frames. ``info["ball_col"]`` always tells the truth, for plots.
 
+    ``rows`` (default ``height``) draws the board in fewer rows than it has steps: the ball's row
+    r is drawn in row ``r * (rows - 1) // (height - 1)``, so top and bottom stay where they are
+    and a tall board (a long memory) keeps a ball as big as a short one's. At 32 pixels a board of
+    height 33 drawn in its own rows has a ball one pixel tall, which the world models of notebook
+    04 never learned to draw; with ``rows=9`` it is four pixels tall, as at height 9.
+
     Introduced in: notebooks/00_start_here.ipynb
     """
 
     def __init__(self, size: int = 32, height: int = 10, width: int = 5, render_mode=None,
-                 occluded: bool = False):
+                 occluded: bool = False, rows: int | None = None):
         super().__init__(size, render_mode)
         if height < 2 or width < 1:
             raise ValueError(f"height={height}, width={width}: need height >= 2 and width >= 1")
+        rows = height if rows is None else rows
+        if not isinstance(rows, (int, np.integer)) or not 2 <= rows <= height:
+            raise ValueError(f"rows={rows!r}: the board is drawn in 2 .. height={height} rows")
         self.height, self.width, self.occluded = height, width, bool(occluded)
+        self.rows = int(rows)
         self.action_space = spaces.Discrete(3)
-        self._index = grid_index(height, width, self.size)
+        self._index = grid_index(self.rows, width, self.size)
         self.ball_row = self.ball_col = self.paddle_col = 0
 
     def _draw(self) -> np.ndarray:
-        grid = np.zeros(self.height * self.width, np.uint8)
+        grid = np.zeros(self.rows * self.width, np.uint8)
         if not self.occluded or self.ball_row in (0, self.height - 1):
-            grid[self.ball_row * self.width + self.ball_col] = 255
-        grid[(self.height - 1) * self.width + self.paddle_col] = 255
+            row = self.ball_row * (self.rows - 1) // (self.height - 1)
+            grid[row * self.width + self.ball_col] = 255
+        grid[(self.rows - 1) * self.width + self.paddle_col] = 255
         return grid[self._index][None]  # (rows*cols,) -> (1, size, size)
 
     def reset(self, *, seed=None, options=None):

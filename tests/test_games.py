@@ -117,6 +117,30 @@ def test_catch_frame_shows_ball_and_paddle():
     np.testing.assert_array_equal(env.render(), np.repeat(obs[0][:, :, None], 3, axis=2))
 
 
+
+def test_catch_rows_draw_a_tall_board_in_fewer_rows():
+    # height 15 (14 steps) drawn in 8 rows of 4 pixels: the ball starts in row 0, is hidden while
+    # it falls, and lands in the paddle's row, where a board drawn in its own rows has it too
+    env = CatchEnv(size=32, height=15, width=4, occluded=True, rows=8)
+    obs, info = env.reset(seed=3)
+    expected = np.zeros((8, 4), np.uint8)
+    expected[0, info["ball_col"]] = expected[7, 4 // 2] = 255
+    np.testing.assert_array_equal(obs[0, ::4, ::8], expected)
+    for t in range(14):
+        obs, reward, terminated, *_ = env.step(1)
+        assert terminated == (t == 13)  # the episode's length is set by height, not rows
+        if t < 13:  # hidden: the paddle alone
+            assert obs[0, :28].max() == 0
+    assert obs[0, 28:, ::8][0, info["ball_col"]] == 255
+    unhidden = CatchEnv(size=32, height=15, width=4, rows=8)
+    unhidden.reset(seed=3)
+    drawn = [int(np.flatnonzero(unhidden.step(1)[0][0, :, 0::8].any(1))[0]) // 4
+             for _ in range(7)]
+    assert drawn == [r * 7 // 14 for r in range(1, 8)]  # row r drawn at r * (rows-1) // (height-1)
+    for rows in (1, 16, 2.5):
+        with pytest.raises(ValueError, match="the board is drawn in 2 .. height=15 rows"):
+            CatchEnv(height=15, rows=rows)
+
 def dodge_heuristic(obs):
     """Pick a move from which some sequence of moves stays clear for three more steps."""
     grid = obs[0, ::4, ::4] == 160  # size 32 on an 8 x 8 grid -> one pixel per cell
