@@ -75,9 +75,6 @@ class WorldModelConfig:
     # this; 0 = [DV3] (posterior features only); the default agent sets 1 (presets.small says
     # why). See ``world_model_loss``.
     prior_heads: float = 0.0
-    # K > 0: one more head asks h_t for the posterior z of a step k = 1..K ahead (k drawn per
-    # step), an auxiliary loss unused in the dream; 0 = [DV3]. See ``future_latent_loss``.
-    future_latents: int = 0
 
     def __post_init__(self):
         if self.dynamics not in DYNAMICS:
@@ -91,10 +88,6 @@ class WorldModelConfig:
         if not 0.0 <= self.prior_heads <= 10.0:
             raise ValueError(f"WorldModelConfig.prior_heads must be in [0, 10] (0: [DV3], the "
                              f"heads learn from the posterior only), got {self.prior_heads}")
-        if not isinstance(self.future_latents, int) or not 0 <= self.future_latents <= 1000:
-            raise ValueError(f"WorldModelConfig.future_latents must be an int in 0..1000 (0: "
-                             f"no such head; K: h_t predicts z up to K steps ahead), got "
-                             f"{self.future_latents!r}")
         if self.terminal_weight < 1.0:
             raise ValueError(f"WorldModelConfig.terminal_weight must be >= 1 (1 weighs terminal "
                              f"steps like the others), got {self.terminal_weight}")
@@ -142,10 +135,6 @@ class WorldModel(nn.Module):
         # [DV3] zero-initialised output layers: the first predictions are 0 reward, p(cont)=0.5.
         nn.init.zeros_(self.reward_head.net[-1].weight)
         nn.init.zeros_(self.reward_head.net[-1].bias)
-        if c.future_latents:  # only then, so checkpoints of models without it load as before
-            r = self.dynamics.config
-            self.future_head = MLP(r.deter_size + c.future_latents,
-                                   r.stoch_vars * r.stoch_classes, c.mlp_units, c.mlp_layers)
         self.register_buffer("bins", twohot_bins(c.num_bins), persistent=False)
 
     def preprocess(self, obs: torch.Tensor) -> torch.Tensor:
@@ -225,71 +214,13 @@ def world_model_loss(model: WorldModel, obs, action, reward, is_first, is_termin
             model.reward_head(pfeat), symlog(reward), model.bins).mean()
         terms["loss_cont"] = terms["loss_cont"] + c.prior_heads * cont_loss(model, pfeat,
                                                                             is_terminal)
-    if c.future_latents:
-        terms["loss_future"] = future_latent_loss(model, prior.deter, post.logits, is_first,
-                                                  is_terminal)
     # [DV3 Eq. 5] KL balancing with free bits
     loss_dyn, loss_rep = kl_balance(post.logits, prior.logits, c.free_nats)
     terms["loss_dyn"], terms["loss_rep"] = weighted_mean(loss_dyn, seen), weighted_mean(loss_rep,
                                                                                        seen)
     loss_pred = terms["loss_image"] + terms["loss_reward"] + terms["loss_cont"]
-    loss_pred = loss_pred + terms.get("loss_future", 0.0)
     loss = c.beta_pred * loss_pred + c.beta_dyn * terms["loss_dyn"] + c.beta_rep * terms["loss_rep"]
     return loss, {**terms, "loss": loss}, post
-
-
-def future_latent_loss(model: WorldModel, deter, post_logits, is_first, is_terminal,
-                       generator: torch.Generator | None = None) -> torch.Tensor:
-    """KL from the posterior z of step t + k to a head on h_t, k in 1..K drawn per step.
-
-    NOTE: a departure from [DV3], our own, after the multi-step latent targets of PlaNet's
-    overshooting and SPR (predict later latents from the present one), but from h_t alone, with
-    no actions. Under [DV3] every loss on h_t is about step t. A GRU carries what a later step
-    needs through h anyway (it has no other path); the transformer's h_t need not, since the
-    later step's query can look back at the old token itself, and notebook 04 measured its h
-    holding a hidden ball's column at the landing step only, in most seeds. The actor reads h_t
-    in between. This head asks h_t for what it can know of the next K frames' latents (the
-    hidden ball's landing among them); the target is detached, and the head is unused in the
-    dream. Pairs that cross an episode's end or the segment's end are left out.
-
-    Shapes: deter ``(B, T, D)``, post_logits ``(B, T, S, V)``, is_first / is_terminal ``(B, T)``
-    -> a scalar.
-
-    Introduced in: notebooks/04_transformer.ipynb
-    """
-    K = model.config.future_latents
-    B, T = is_first.shape
-    k = torch.randint(1, K + 1, (B, T), device=deter.device, generator=generator)  # (B, T)
-    target_t, valid = future_pairs(k, is_first, is_terminal)
-    if not valid.any():
-        return deter.sum() * 0.0
-    onehot_k = F.one_hot(k - 1, K).to(deter.dtype)  # (B, T, K)
-    logits = model.future_head(torch.cat([deter, onehot_k], -1)).float()  # (B, T, S * V)
-    S, V = post_logits.shape[-2:]
-    logits = logits.unflatten(-1, (S, V))
-    index = target_t[..., None, None].expand(B, T, S, V)
-    target = post_logits.detach().float().softmax(-1).gather(1, index)  # (B, T, S, V)
-    # KL(target || head) = cross-entropy - the target's entropy: 0 when h_t knows z_{t+k}
-    kl = (target * (target.clamp(min=1e-8).log() - logits.log_softmax(-1))).sum((-2, -1))
-    return weighted_mean(kl, valid.float())  # (B, T) -> a scalar
-
-
-def future_pairs(k: torch.Tensor, is_first: torch.Tensor, is_terminal: torch.Tensor):
-    """Step t's partner t + k in the segment, and whether it is in t's episode and segment.
-
-    t + k is in t's episode unless an ``is_first`` lies in t+1 .. t+k or a terminal step in
-    t .. t+k-1. Shapes: ``(B, T)`` each -> target index ``(B, T)`` long (clamped into the
-    segment), valid ``(B, T)`` bool.
-
-    Introduced in: notebooks/04_transformer.ipynb
-    """
-    T = is_first.shape[1]
-    t = torch.arange(T, device=k.device).expand_as(k)
-    target_t = (t + k).clamp(max=T - 1)
-    starts = torch.cumsum(is_first.long(), 1)  # episodes begun up to and at t
-    ends = torch.cumsum(is_terminal.long(), 1) - is_terminal.long()  # ended before t
-    same = (starts.gather(1, target_t) == starts) & (ends.gather(1, target_t) == ends)
-    return target_t, (t + k <= T - 1) & same
 
 
 def cont_loss(model: WorldModel, feat: torch.Tensor, is_terminal: torch.Tensor) -> torch.Tensor:

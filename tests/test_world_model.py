@@ -6,8 +6,7 @@ from gymnasium import spaces
 
 from minidreamer.planner import CEMPlanner, PlannerConfig
 from minidreamer.rssm import RSSMConfig
-from minidreamer.world_model import (WorldModel, WorldModelConfig, future_pairs, open_loop,
-                                      to_observation,
+from minidreamer.world_model import (WorldModel, WorldModelConfig, open_loop, to_observation,
                                       world_model_loss)
 
 TINY_WM = WorldModelConfig(cnn_depth=4, mlp_units=32, mlp_layers=1, num_bins=31, lr=1e-3)
@@ -224,44 +223,3 @@ def test_prior_heads_adds_the_heads_losses_on_the_prior_features(dynamics):
         assert terms["loss_cont"].item() == pytest.approx((1 + w) * np.log(2))
     with pytest.raises(ValueError, match="prior_heads must be in"):
         WorldModelConfig(prior_heads=-1.0)
-
-
-def test_future_pairs_stay_inside_each_episode_and_segment():
-    # One segment of 7 steps: an episode ends (terminal) at step 2, the next starts at 3.
-    is_terminal = torch.tensor([[0, 0, 1, 0, 0, 0, 0]], dtype=torch.bool)
-    is_first = torch.tensor([[1, 0, 0, 1, 0, 0, 0]], dtype=torch.bool)
-    target, valid = future_pairs(torch.full((1, 7), 2), is_first, is_terminal)
-    assert target.tolist() == [[2, 3, 4, 5, 6, 6, 6]]
-    # 0 -> 2 stays in the first episode; 1 -> 3 and 2 -> 4 cross its end; 5, 6 leave the segment
-    assert valid.tolist() == [[True, False, False, True, True, False, False]]
-    k = torch.tensor([[1, 1, 1, 1, 3, 1, 1]])
-    target, valid = future_pairs(k, is_first, is_terminal)
-    assert valid.tolist() == [[True, True, False, True, False, True, False]]
-    # an is_first without a terminal before it (a segment sampled across a reset) also cuts
-    target, valid = future_pairs(torch.full((1, 7), 1), is_first, torch.zeros_like(is_first))
-    assert valid.tolist() == [[True, True, False, True, True, True, False]]
-
-
-@pytest.mark.parametrize("dynamics", ["gru", "transformer"])
-def test_the_future_latent_head_reads_h_and_targets_the_later_posterior(dynamics):
-    batch = image_batch(T=6)
-    torch.manual_seed(0)
-    config = WorldModelConfig(**{**TINY_WM.__dict__, "future_latents": 1, "dynamics": dynamics})
-    wm = WorldModel(config, (1, 16, 16), 3, TINY_RSSM)
-    torch.nn.init.zeros_(wm.future_head.net[-1].weight)
-    torch.nn.init.zeros_(wm.future_head.net[-1].bias)
-    terms, post = world_model_loss(wm, **batch)[1:]
-    # a uniform head: KL(q || uniform) = sum over variables of (ln V - H(q)) at step t + 1, for
-    # t = 0 .. T-2 (K = 1: every step's partner is the next; the last one has none)
-    q = post.logits.detach().softmax(-1)[:, 1:]
-    V = q.shape[-1]
-    expected = (np.log(V) + (q * q.log()).sum(-1)).sum(-1).mean()
-    assert terms["loss_future"].item() == pytest.approx(expected.item(), rel=1e-4)
-    torch.nn.init.normal_(wm.future_head.net[-1].weight)
-    loss = world_model_loss(wm, **batch)[1]["loss_future"]
-    core = [p for p in wm.dynamics.parameters() if p.requires_grad]
-    grads = torch.autograd.grad(loss, core, allow_unused=True)
-    assert any(g is not None and g.abs().sum() > 0 for g in grads)  # it reaches the core (h)
-    assert not hasattr(WorldModel(TINY_WM, (1, 16, 16), 3, TINY_RSSM), "future_head")
-    with pytest.raises(ValueError, match="future_latents must be an int in 0..1000"):
-        WorldModelConfig(future_latents=-1)
