@@ -48,7 +48,7 @@ FIELDS = ["kind", "settings", "seed", "height", "updates", "steps", "caught", "l
 
 def configure(changes: list[str], height: int, steps: int, seed: int, rows: int | None = None):
     """The default agent's config and a run of occluded Catch, with ``changes`` applied."""
-    board = {"height": height, "occluded": True, **({"rows": rows} if rows else {})}
+    board = {"height": height, "occluded": True, **({"rows": rows} if rows is not None else {})}
     config, run = presets.small().dreamer_for("minidreamer/Catch-v0")
     run = dataclasses.replace(run, steps=steps, seed=seed, eval_every=max(steps // 5, 1),
                               eval_episodes=10, checkpoint_every=steps,
@@ -108,7 +108,7 @@ def main():
             if args.warm else [])
     for seed in args.seeds:
         config, run = configure(args.set, args.height, args.steps, seed, args.rows)
-        board = [f"rows={args.rows}"] if args.rows else []  # said in the settings column
+        board = [f"rows={args.rows}"] if args.rows is not None else []  # said in the settings column
         start, row = time.time(), {"kind": args.kind, "seed": seed, "height": args.height,
                                    "settings": " ".join(board + args.set + warm) or "default"}
         if args.kind == "model":
