@@ -108,7 +108,7 @@ def main():
             if args.warm else [])
     for seed in args.seeds:
         config, run = configure(args.set, args.height, args.steps, seed, args.rows)
-        board = [f"rows={args.rows}"] if args.rows is not None else []  # said in the settings column
+        board = [f"rows={args.rows}"] if args.rows is not None else []
         start, row = time.time(), {"kind": args.kind, "seed": seed, "height": args.height,
                                    "settings": " ".join(board + args.set + warm) or "default"}
         if args.kind == "model":
