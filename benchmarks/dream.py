@@ -20,11 +20,11 @@ import numpy as np
 import torch
 
 from minidreamer import machine, presets
-from minidreamer import worldmodels as W
-from minidreamer.controller import input_size
-from minidreamer.dream import LatentGameEnv, dream_returns
-from minidreamer.mdnrnn import MDNRNN
-from minidreamer.vae import VAE
+from minidreamer.worldmodels import pipeline as W
+from minidreamer.worldmodels.controller import input_size
+from minidreamer.worldmodels.dream import LatentGameEnv, dream_returns
+from minidreamer.worldmodels.mdnrnn import MDNRNN
+from minidreamer.worldmodels.vae import VAE
 
 
 def real_steps_per_second(env, seconds: float, act) -> float:

@@ -11,7 +11,8 @@ import time
 import gymnasium
 import numpy as np
 
-from minidreamer.envs import Blackout, RandomBlackout, make_env
+from minidreamer.envs.blackout import Blackout, RandomBlackout
+from minidreamer.envs.make import make_env
 
 
 def actions_for(space, n, rng):

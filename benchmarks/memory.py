@@ -35,12 +35,13 @@ import time
 import numpy as np
 import torch
 
-from minidreamer import experiments as X
 from minidreamer import presets
-from minidreamer.agent import PARTS, Dreamer
-from minidreamer.folder import apply_settings
-from minidreamer.run import evaluate, train_agent
-from minidreamer.world_model import world_model_loss
+from minidreamer.dreamer.agent import PARTS, Dreamer
+from minidreamer.dreamer.world_model import world_model_loss
+from minidreamer.run_folder import apply_settings
+from minidreamer.studies import memory as X
+from minidreamer.training.evaluate import evaluate
+from minidreamer.training.loop import train_agent
 
 FIELDS = ["kind", "settings", "seed", "height", "updates", "steps", "caught", "landing",
           "column_min", "column_mean", "minutes", "column_by_step"]

@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from minidreamer import presets
-from minidreamer import worldmodels as W
+from minidreamer.worldmodels import pipeline as W
 
 
 def last(history: list[dict], key: str, n: int = 100) -> float:

@@ -17,8 +17,8 @@ import torch
 from gymnasium import spaces
 
 from minidreamer import presets
-from minidreamer.agent import Dreamer
-from minidreamer.world_model import world_model_loss
+from minidreamer.dreamer.agent import Dreamer
+from minidreamer.dreamer.world_model import world_model_loss
 
 
 def main():

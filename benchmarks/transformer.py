@@ -26,11 +26,11 @@ import torch
 import torch.nn.functional as F
 
 from minidreamer import machine, presets
-from minidreamer.distributions import OneHotCategorical
-from minidreamer.rssm import RSSMConfig
-from minidreamer.train import batch_to_torch
-from minidreamer.transformer import TransformerConfig, TransformerDynamics
-from minidreamer.world_model import WorldModel, world_model_loss
+from minidreamer.blocks.distributions import OneHotCategorical
+from minidreamer.dreamer.rssm import RSSMConfig
+from minidreamer.dreamer.world_model import batch_to_torch
+from minidreamer.dreamer.world_model import WorldModel, world_model_loss
+from minidreamer.transformer.core import TransformerConfig, TransformerDynamics
 from update import fake_batch  # benchmarks/update.py: a replay-shaped batch of random frames
 
 

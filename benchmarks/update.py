@@ -32,11 +32,11 @@ import torch
 from gymnasium import spaces
 
 from minidreamer import machine, presets
-from minidreamer.actor_critic import ActorCriticConfig
-from minidreamer.agent import AgentConfig, Dreamer
-from minidreamer.rssm import RSSMConfig
-from minidreamer.train import batch_to_torch
-from minidreamer.world_model import WorldModelConfig, world_model_loss
+from minidreamer.dreamer.actor_critic import ActorCriticConfig
+from minidreamer.dreamer.agent import AgentConfig, Dreamer
+from minidreamer.dreamer.rssm import RSSMConfig
+from minidreamer.dreamer.world_model import batch_to_torch
+from minidreamer.dreamer.world_model import WorldModelConfig, world_model_loss
 
 PORT = AgentConfig(WorldModelConfig(cnn_depth=16, mlp_units=256),
                    RSSMConfig(deter_size=256, stoch_vars=32, stoch_classes=32, hidden=256),

@@ -19,9 +19,9 @@ import torch.nn.functional as F
 from torch.distributions import Categorical, kl_divergence
 
 from minidreamer import machine
-from minidreamer.distributions import symlog, twohot_loss
-from minidreamer.rssm import RSSMConfig, State
-from minidreamer.world_model import WorldModel, WorldModelConfig, world_model_loss
+from minidreamer.blocks.distributions import symlog, twohot_loss
+from minidreamer.dreamer.rssm import RSSMConfig, State
+from minidreamer.dreamer.world_model import WorldModel, WorldModelConfig, world_model_loss
 
 # The sizes notebook 02 trains with under the `small` preset.
 WM = WorldModelConfig(cnn_depth=16, mlp_units=128, lr=1e-3)

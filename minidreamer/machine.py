@@ -26,13 +26,10 @@ lambda-returns and their percentiles, the MDN's log-likelihood and sampling.
 **torch.compile** traces a function once and fuses its many small operations into a few
 generated kernels (on the CPU, C++ built by the machine's compiler). ``compile_enabled`` puts the
 actor-critic's losses, the dream included, through it (discrete actors; ``ActorCritic.
-use_compiled``). On a 2-core Xeon (2026-12-17) it paid only in one thread: the ``small``
-agent's full update 1.14-1.20x faster (two runs of 15 updates, alternating with the plain path),
-with both threads 0.98-1.02x, and at the port's sizes (``benchmarks/update.py --compile``) 0.67x
-in float32 and 0.60x in bf16. Its first update compiles (there 50-90 s with nothing cached,
-11-15 s once the kernels are cached in ``/tmp/torchinductor_$USER``), and its random draws differ
-from the plain path's, so a compiled run does not repeat an uncompiled one exactly. So it is off
-unless asked.
+use_compiled``). On a 2-core CPU it paid only in one thread and lost at larger sizes
+(``benchmarks/update.py --compile`` measures it); its first update compiles (about a
+minute with nothing cached), and its random draws differ from the plain path's, so a compiled
+run does not repeat an uncompiled one exactly. So it is off unless asked.
 
 References:
     [BF16] Kalamkar et al., "A Study of BFLOAT16 for Deep Learning Training", arXiv:1905.12322.
@@ -94,7 +91,7 @@ def bf16_speedup(device_type: str = "cpu", rows: int = 512, width: int = 512) ->
     """How many times faster an MLP block of ``width`` units on ``rows`` inputs trains in bf16
     than in fp32 on this CPU (measured once per process and size, ~10-50 ms); 0 where bf16 is
     not available. Below 1 where the matrices are too small for the bf16 units to pay for the
-    casts (on the 2-core Xeon with AMX of 2026-12: 0.9x at 256 x 128, 3.5x at 1024 x 256).
+    casts (on a CPU with AMX units: about 0.9x at 256 x 128, 3.5x at 1024 x 256).
 
     Introduced in: notebooks/00_start_here.ipynb
     """

@@ -25,21 +25,18 @@ import dataclasses
 import os
 
 from minidreamer import machine
-from minidreamer.actor_critic import ActorCriticConfig
-from minidreamer.agent import AgentConfig
-from minidreamer.controller import ControllerConfig
-from minidreamer.envs import GrowingBlackout
-from minidreamer.machine import device  # noqa: F401  (presets.device(), as before)
-from minidreamer.experiments import TransformerRun
-from minidreamer.mdnrnn import MDNRNNConfig
-from minidreamer.pacman import PacmanRun
-from minidreamer.planner import PlannerConfig
-from minidreamer.rssm import RSSMConfig
-from minidreamer.run import RunConfig
-from minidreamer.transformer import TransformerConfig
-from minidreamer.vae import VAEConfig
-from minidreamer.world_model import WorldModelConfig
-from minidreamer.worldmodels import WorldModelsRun
+from minidreamer.dreamer.actor_critic import ActorCriticConfig
+from minidreamer.dreamer.agent import AgentConfig
+from minidreamer.dreamer.planner import PlannerConfig
+from minidreamer.dreamer.rssm import RSSMConfig
+from minidreamer.dreamer.world_model import WorldModelConfig
+from minidreamer.envs.blackout import GrowingBlackout
+from minidreamer.training.run_config import RunConfig
+from minidreamer.transformer.core import TransformerConfig
+from minidreamer.worldmodels.controller import ControllerConfig
+from minidreamer.worldmodels.mdnrnn import MDNRNNConfig
+from minidreamer.worldmodels.pipeline import WorldModelsRun
+from minidreamer.worldmodels.vae import VAEConfig
 
 ENV_VAR = "MINIDREAMER_PRESET"
 DEFAULT = "small"
@@ -75,6 +72,49 @@ class DreamerRun:
 
 
 @dataclasses.dataclass(frozen=True)
+class TransformerRun:
+    """Notebook 04's budget: both cores' sizes, one training run's budget, the tasks.
+
+    Introduced in: notebooks/04_transformer.ipynb
+    """
+
+    agent: AgentConfig  # sizes of the agent; the core is picked per run by ``core``
+    run: RunConfig  # budget of a memory-task run (steps, ratio, batch); env set per task
+    heights: tuple[int, ...]  # Catch heights of the memory task, one env each
+    long_memory: int  # the long memory length M (episodes of the tallest height fit in it)
+    warm_steps: int  # env steps of the warm-started run
+    strategy_steps: int  # env steps of each blank-inputs run
+    strategy_height: int  # Catch height of the blank-inputs experiment
+    growing: GrowingBlackout  # its sensor-failure schedule
+    eval_episodes: int  # episodes per height (and per strategy) of the final scores
+
+    def __post_init__(self):
+        if len(self.heights) != self.run.num_envs or min(self.heights) < 2:
+            raise ValueError(f"TransformerRun.heights={self.heights}: give one height >= 2 per "
+                             f"env (run.num_envs={self.run.num_envs})")
+        if self.long_memory < 2:
+            raise ValueError(f"TransformerRun.long_memory must be >= 2, got {self.long_memory}")
+        if min(self.warm_steps, self.strategy_steps) < 1:
+            raise ValueError(f"TransformerRun: warm_steps={self.warm_steps} and strategy_steps="
+                             f"{self.strategy_steps} must be >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class PacmanRun:
+    """Notebook 05's budgets (the shipped agent is trained by the CLI, not by the notebook).
+
+    Introduced in: notebooks/05_pacman.ipynb
+    """
+
+    eval_episodes: int  # episodes of the shipped agent's evaluation in the notebook (100)
+    play_steps: int  # agent steps of the episode shown as an animation
+    ablation_steps: int  # env steps per ablation run (prefill included)
+    ablation_prefill: int  # random env steps before each ablation run trains
+    ablation_eval_every: int  # env steps between evaluations (with_eval replays them)
+    ablation_episodes: int  # episodes each ablation run is scored on after training
+
+
+@dataclasses.dataclass(frozen=True)
 class Preset:
     """Sizes and budgets shared by the notebooks.
 
@@ -103,6 +143,20 @@ class Preset:
         return entry.agent, dataclasses.replace(entry.run, env_id=env_id)
 
 
+def calibration(agent: AgentConfig) -> AgentConfig:
+    """``agent`` with the hyperparameters of the first Catch calibration, which the shipped
+    MsPacman agents (``data/mspacman_*``) and notebook 05's ablations were trained with: world-
+    model lr 1e-3, [DV3]'s centred pixels, decoder and heads, entropy 3e-4. Their checkpoints
+    carry this config, so the Atari entries keep it and the shipped agents load as they are.
+
+    Introduced in: notebooks/05_pacman.ipynb
+    """
+    wm = dataclasses.replace(agent.world_model, lr=1e-3, pixel_offset=0.5,
+                             decoder_zero_init=False, prior_heads=0.0)
+    ac = dataclasses.replace(agent.actor_critic, entropy=3e-4)
+    return dataclasses.replace(agent, world_model=wm, actor_critic=ac)
+
+
 def tiny() -> Preset:
     """The test preset: every notebook in seconds, same code paths.
 
@@ -113,10 +167,9 @@ def tiny() -> Preset:
         world_model=WorldModelConfig(cnn_depth=4, mlp_units=16, mlp_layers=1, num_bins=31),
         rssm=RSSMConfig(deter_size=16, stoch_vars=2, stoch_classes=4, hidden=16),
         planner=PlannerConfig(horizon=3, candidates=8, elites=2, iterations=1))
-    # The transformer core (notebook 04) has 2 layers and a window shorter than seq_len, so
-    # stacking, the window and episode resets inside a segment are all exercised.
-    agent = AgentConfig(WorldModelConfig(cnn_depth=4, mlp_units=16, mlp_layers=1, num_bins=31),
-                        RSSMConfig(deter_size=16, stoch_vars=2, stoch_classes=4, hidden=16),
+    # 2 transformer layers and a window shorter than seq_len: stacking, the window and episode
+    # resets inside a segment are all exercised
+    agent = AgentConfig(planning.world_model, planning.rssm,
                         ActorCriticConfig(imag_horizon=4, units=16, layers=1, num_bins=31),
                         TransformerConfig(layers=2, heads=2, head_size=8, inner=32,
                                           memory_length=4, position_buckets=8,
@@ -125,18 +178,14 @@ def tiny() -> Preset:
     run = RunConfig(size=16, num_envs=2, steps=120, prefill=40, train_ratio=16, batch_size=4,
                     seq_len=8, eval_every=60, eval_episodes=2, final_eval_episodes=4,
                     checkpoint_every=120)
-    # The tiny games' agent sees its pixels as small's Catch agent does (black at 0, flat decoder)
-    catch_agent = dataclasses.replace(agent, world_model=dataclasses.replace(
-        agent.world_model, pixel_offset=0.0, decoder_zero_init=True, vector_scale=True,
-        prior_heads=1.0))
-    default = dataclasses.replace(run, size=None, steps=60, prefill=20, eval_every=60)
-    dreamer = {"*": DreamerRun(catch_agent, default),
-               "minidreamer/*": DreamerRun(catch_agent, run), "ALE/*": DreamerRun(
-        agent, dataclasses.replace(run, size=64, steps=40, prefill=20, eval_every=40,
-                                   eval_episodes=1, replay_capacity=1000))}
+    atari = dataclasses.replace(run, size=64, steps=40, prefill=20, eval_every=40,
+                                eval_episodes=1, replay_capacity=1000)
+    dreamer = {"*": DreamerRun(agent, dataclasses.replace(run, size=None, steps=60, prefill=20)),
+               "minidreamer/*": DreamerRun(agent, run),
+               "ALE/*": DreamerRun(calibration(agent), atari)}
     worldmodels = WorldModelsRun(
-        VAEConfig(z_size=8, depth=4, batch_size=16), MDNRNNConfig(hidden=16, batch_size=4,
-                                                                  seq_len=16),
+        VAEConfig(z_size=8, depth=4, batch_size=16),
+        MDNRNNConfig(hidden=16, batch_size=4, seq_len=16),
         ControllerConfig(popsize=4, dreams=2, generations=2, final_dreams=4),
         episodes=3, vae_epochs=0.1, rnn_steps=4, eval_episodes=2, max_steps=60, rounds=1,
         round_episodes=2)
@@ -152,126 +201,55 @@ def tiny() -> Preset:
 
 
 def small() -> Preset:
-    """The default preset: about 30 minutes per notebook on a 2-core laptop CPU.
+    """The default preset, ~30 min a notebook on a 2-core CPU: the default agent (the configs'
+    defaults) at a quarter of [DV3]'s size S, one update per 8 env steps; Atari: ``calibration``.
 
     Introduced in: notebooks/00_start_here.ipynb
     """
-    # Sizes from the calibration in DESIGN.md (deter 128, 8x8 latents, batch 16x16, lr 1e-3).
-    planning = PlanningRun(
-        env_height=16, prefill_steps=4000, updates=2500, batch_size=16, seq_len=16,
-        eval_episodes=100,
-        world_model=WorldModelConfig(cnn_depth=16, mlp_units=128, lr=1e-3),
-        rssm=RSSMConfig(deter_size=128, stoch_vars=8, stoch_classes=8, hidden=128),
-        planner=PlannerConfig(horizon=12, candidates=128, elites=16, iterations=3))
-    # The calibration's Catch agent: 4 envs, 1000 random steps, one update per 8 env steps
-    # (train_ratio 32 with 16x16 batches), learning rates 1e-3 / 3e-4.
-    # CNN depth 8, not 16: in a probe on Catch the image loss fell as fast per update at 8 as at
-    # 16, and an update took 0.14 s instead of 0.18 s.
-    # The transformer core: [DwT]'s layout at half the depth and width (E = 128 like the GRU's
-    # D), the window as long as the replayed segments; no dropout, since the world model is
-    # never switched to eval mode and dropout would also shake the agent's acting and dreams.
-    agent = AgentConfig(WorldModelConfig(cnn_depth=8, mlp_units=128, lr=1e-3),
-                        RSSMConfig(deter_size=128, stoch_vars=8, stoch_classes=8, hidden=128),
-                        ActorCriticConfig(units=128, actor_lr=3e-4, critic_lr=3e-4),
-                        TransformerConfig(layers=2, heads=4, head_size=32, inner=512, dropout=0.0,
-                                          memory_length=16, stoch_vars=8, stoch_classes=8,
-                                          hidden=128))
-    catch = RunConfig(size=32, num_envs=4, steps=12_000, prefill=1000, train_ratio=32,
-                      batch_size=16, seq_len=16, replay_capacity=50_000, eval_every=1000,
+    wm = WorldModelConfig(cnn_depth=8, mlp_units=128)  # depth 8: as fast per update as 16
+    rssm = RSSMConfig(deter_size=128, stoch_vars=8, stoch_classes=8, hidden=128)
+    agent = AgentConfig(wm, rssm, ActorCriticConfig(units=128), TransformerConfig(
+        layers=2, heads=4, head_size=32, inner=512, memory_length=16, stoch_vars=8,
+        stoch_classes=8, hidden=128))  # [DwT]'s layout at half the depth and width, E = D
+    planner = PlannerConfig(horizon=12, candidates=128, elites=16, iterations=3)
+    planning = PlanningRun(16, 4000, 2500, 16, 16, 100, dataclasses.replace(wm, cnn_depth=16),
+                           rssm, planner)  # height, prefill, updates, B, T, episodes
+    catch = RunConfig(size=32, num_envs=4, steps=6000, prefill=1000, train_ratio=32,
+                      batch_size=16, seq_len=16, replay_capacity=50_000, eval_every=500,
                       eval_episodes=20, checkpoint_every=2000)
-    road = dataclasses.replace(catch, env_id="minidreamer/Road-v0", steps=12_000,
-                               eval_every=2000, eval_episodes=10, checkpoint_every=4000)
-    atari = dataclasses.replace(catch, size=64, steps=100_000, prefill=5000, eval_every=10_000,
-                                eval_episodes=3, checkpoint_every=10_000, replay_capacity=100_000)
-    # The default agent (#20), one set of hyperparameters for every env but Atari's: notebook
-    # 03's Catch agent, which departs from the calibration three times, each probed on Catch (2
-    # cores, one seed unless said): world-model lr 3e-3, not 1e-3 (on random play the image loss
-    # fell below 2.5, the decoder drawing the ball, after 625 and 700 updates over two seeds, vs
-    # more than 800 at 1e-3); entropy 3e-3 as in notebook 04 (100 sampled episodes after 8000
-    # env steps: +0.84, vs +0.62 and +0.56 over two seeds at 3e-4, the actor's entropy stuck at
-    # the floor for ~1500 steps; with today's agent, 3e-4 gave +1.00 / +1.00 / +0.98 on Catch, but
-    # Road 93 / 500 / 211 against 458 / 500 / 500: data/default_lead_small.csv); and black pixels
-    # at 0 with a decoder that starts flat (WorldModel explains why; the ball drawn after 225 /
-    # 275 updates instead of 625 / 700).
-    # Catch's fourth departure, horizon 10 (its episodes are 9 steps), is not general: on
-    # Pendulum (seed 0, 20k env steps) the 10-step agent was at -726 after 4000 steps and -211
-    # after 9000, the 15-step one at -443 and -123; so the default keeps [DV3]'s 15. A fourth
-    # departure for vector observations, vector_scale (WorldModel's reconstruction_error).
-    # A fifth, prior_heads = 1 (#22: the reward and continue losses also on the prior's
-    # features; world_model_loss says why), measured at three seeds or more before it became
-    # the default: the memory task (occluded Catch, height 9, 10,000 env steps, 100 greedy
-    # episodes) GRU 1.00 / 0.98 / 0.98 (0.99 / 0.76 / 1.00 without), transformer M = 16 0.71 /
-    # 0.98 / 0.95 (0.82 / 0.69 / 0.63); the suite (data/suite_small.csv against the agent before,
-    # data/suite_prior_heads0_small.csv) CartPole mean 443 over five seeds (384), Pendulum -155
-    # / -168 / -217 / -154 / -151 (-170 / -166 / -156 / -155 / -156: one seed worse, mean -169
-    # against -161), MiniGrid, Catch, Dodge and Road no worse.
-    # Its transformer core (notebook 04, `--dynamics transformer`) departs from [DwT] twice,
-    # found by #22's probes on occluded Catch (benchmarks/memory.py, data/README.md): plain
-    # pre-LN residual sums instead of GTrXL's gates, and the core's learning rate warmed up over
-    # its first 200 updates. See notebook 04's closing section for the probe table.
-    default_agent = dataclasses.replace(
-        agent, world_model=dataclasses.replace(agent.world_model, lr=3e-3, pixel_offset=0.0,
-                                               decoder_zero_init=True, vector_scale=True,
-                                               prior_heads=1.0),
-        actor_critic=dataclasses.replace(agent.actor_critic, entropy=3e-3),
-        transformer=dataclasses.replace(agent.transformer, gated=False, warmup=200))
-    catch_dreamer = dataclasses.replace(catch, steps=6000, eval_every=500)
-    # The default agent serves every env the preset does not name (the suite of
-    # data/suite_small.csv: vector, Box-action and MiniGrid envs, the tiny games). The entries
-    # below set budgets only, except ALE's: the shipped MsPacman agents and notebook 05's
-    # ablations were trained with the calibration's agent (centred pixels, lr 1e-3, entropy
-    # 3e-4), whose checkpoints carry that config.
-    # Frames at the env's nearest allowed side (size None: MiniGrid's 40 -> 32, a 64 x 64 env at
-    # 64); evaluations every 2000 steps of 5 episodes (a CartPole episode is up to 500 steps).
-    default = dataclasses.replace(catch, size=None, steps=20_000, eval_every=2000,
-                                  eval_episodes=5, checkpoint_every=5000,
-                                  replay_capacity=100_000)
-    dreamer = {"*": DreamerRun(default_agent, default),
-               "minidreamer/*": DreamerRun(default_agent, catch_dreamer),
-               "minidreamer/Road-v0": DreamerRun(default_agent, road),
-               "ALE/*": DreamerRun(agent, atari)}
-    # World Models on 2 cores (notebook 01): 4% of the paper's rollouts, V at half width for 2
-    # epochs (not 10), M at half the paper's units on each episode's first 500 steps, CMA-ES at
-    # half the paper's population for a few dozen generations (its code: 200 or more). Then one
-    # round of the paper's iterative procedure [WM Sec. 5], which the paper does not run on Take
-    # Cover. On one 2-core machine (stops 15-16), real score over 100 episodes: the whole recipe at
-    # seeds 0, 1, 2 went from 183, 181, 180 (each one-shot C hugs a wall) to 347, 304, 194; other
-    # draws of the round on seed 0's run 409, 449, 666; a second round did not add (seed 0: 210).
-    # Seeds 3, 4 (stop 17): 301 -> 254, 181 -> 182. Rounds spread over noisy copies of C
-    # (round_spread, left at 0): mean 397 at 0.1, 262 at 0.2 over seeds 0-4
-    # (data/worldmodels_spread_small.csv).
+    more = dict(replay_capacity=100_000, checkpoint_every=5000)
+    dreamer = {"*": DreamerRun(agent, dataclasses.replace(  # frames at the env's nearest side
+        catch, size=None, steps=20_000, eval_every=2000, eval_episodes=5, **more)),
+        "minidreamer/*": DreamerRun(agent, catch), "minidreamer/Road-v0": DreamerRun(
+            agent, dataclasses.replace(catch, steps=12_000, eval_every=2000, eval_episodes=10,
+                                       checkpoint_every=4000)),
+        "ALE/*": DreamerRun(calibration(agent), dataclasses.replace(
+            catch, size=64, steps=100_000, prefill=5000, eval_every=10_000, eval_episodes=3,
+            replay_capacity=100_000, checkpoint_every=10_000))}
+    # World Models: 4% of [WM]'s rollouts, V at half width for 2 epochs, M at half the units,
+    # CMA-ES at half the population, then one round of the iterative procedure [WM Sec. 5]
     worldmodels = WorldModelsRun(
-        VAEConfig(z_size=32, depth=16, lr=1e-3),
-        MDNRNNConfig(hidden=256, batch_size=16, seq_len=500),
+        VAEConfig(z_size=32, depth=16, lr=1e-3), MDNRNNConfig(hidden=256, batch_size=16,
+                                                              seq_len=500),
         ControllerConfig(popsize=32, dreams=16, generations=20, temperature=1.15),
         episodes=400, vae_epochs=2.0, rnn_steps=600, rounds=1, round_episodes=400)
-    # Notebook 04 trains the default agent (#22): the same config as notebook 03 and the CLI.
-    # Its entropy bonus 3e-3 came from notebook 04 (at 3e-4 the transformer agent's actor
-    # entropy fell to the unimix floor within 6000 steps; Catch of height 10, 12k steps: caught
-    # 0.11 at 3e-4, 0.60 at 3e-3).
-    agent04 = default_agent
-    run04 = dataclasses.replace(catch, steps=10_000, prefill=500, eval_every=1000,
-                                eval_episodes=10, checkpoint_every=2000)
-    transformer = TransformerRun(agent04, run04, heights=(3, 5, 7, 9), long_memory=16,
-                                 warm_steps=5000, strategy_steps=6000,
-                                 strategy_height=10, growing=GrowingBlackout(
-                                     0.1, warmup_steps=500, steps_per_frame=100, max_length=8),
-                                 eval_episodes=100)
-    # Notebook 05: four ablation runs of 7000 env steps (about 5 min each at ~16 env steps/s
-    # once training starts); the shipped agent is trained by the CLI (data/README.md).
+    memory = dataclasses.replace(catch, steps=10_000, prefill=500, eval_every=1000,
+                                 eval_episodes=10)
+    transformer = TransformerRun(agent, memory, (3, 5, 7, 9), 16, 5000, 6000, 10, GrowingBlackout(
+        0.1, warmup_steps=500, steps_per_frame=100, max_length=8), eval_episodes=100)
     pacman = PacmanRun(eval_episodes=100, play_steps=160, ablation_steps=7000,
                        ablation_prefill=2000, ablation_eval_every=2000, ablation_episodes=10)
-    return Preset("small", image_size=32, atari_size=64, baseline_episodes=1000,
-                  atari_baseline_episodes=100, worldmodels=worldmodels, planning=planning,
-                  dreamer=dreamer, transformer=transformer, pacman=pacman)
+    return Preset("small", 32, 64, 1000, 100, worldmodels, planning, dreamer, transformer, pacman)
 
 
 def paper() -> Preset:
-    """The reference sizes of the papers, for a GPU.
+    """The sizes of the papers, for a GPU: the default agent at [DV3]'s size S.
+
+    NOTE(vs paper): the learning rates and entropy bonus are the default agent's, measured at
+    ``small``'s sizes; [DV3] uses 1e-4 (world model) and 3e-5 (actor, critic) at every size.
 
     Introduced in: notebooks/00_start_here.ipynb
     """
-    # [DV3] size S: CNN depth 32, 512 units, D=512, 32x32 latents, batch 16x64, lr 1e-4;
     # [PlaNet] CEM: horizon 12, 1000 candidates, 100 elites, 10 iterations.
     planning = PlanningRun(
         env_height=16, prefill_steps=20_000, updates=20_000, batch_size=16, seq_len=64,
@@ -282,7 +260,7 @@ def paper() -> Preset:
                     batch_size=16, seq_len=64, replay_capacity=1_000_000, eval_every=10_000,
                     eval_episodes=10, checkpoint_every=10_000)
     dreamer = {"*": DreamerRun(AgentConfig(), dataclasses.replace(run, size=None)),
-               "minidreamer/*": DreamerRun(AgentConfig(), dataclasses.replace(run, size=64)),
+               "minidreamer/*": DreamerRun(AgentConfig(), run),
                "ALE/*": DreamerRun(AgentConfig(), run)}
     # [WM] Doom: 10,000 rollouts, z = 64, LSTM 512 with 5 Gaussians, CMA-ES 64 x 16 at tau 1.25;
     # [WM code] M: 24,380 updates of 100 x 500 steps covering whole episodes.
@@ -290,7 +268,7 @@ def paper() -> Preset:
                                  ControllerConfig(generations=300), rnn_steps=24_380)
     # [DwT]: 3 layers, 4 heads of 64, inner 1024 (TransformerConfig's defaults), M = 1 and 40
     transformer = TransformerRun(
-        AgentConfig(), dataclasses.replace(run, num_envs=4, steps=100_000), heights=(5, 10, 20, 40),
+        AgentConfig(), dataclasses.replace(run, num_envs=4), heights=(5, 10, 20, 40),
         long_memory=40, warm_steps=50_000, strategy_steps=100_000, strategy_height=20,
         growing=GrowingBlackout(0.05, warmup_steps=10_000, steps_per_frame=1000, max_length=25),
         eval_episodes=100)
@@ -305,8 +283,8 @@ def paper() -> Preset:
 def long() -> Preset:
     """``small`` everywhere but notebook 01: World Models at a few hours' budget on 2 CPU cores.
 
-    This is what the V and M shipped in ``data/worldmodels_long/`` were trained with (#21); a
-    learner's notebook loads them instead of waiting. The paper's sizes where they are affordable
+    This is what the V and M shipped in ``data/worldmodels_long/`` were trained with; a learner's
+    notebook loads them instead of waiting. The paper's sizes where they are affordable
     (z = 64, V at full width, LSTM 512, CMA-ES 64 x 16), 1/5 of its data and less training:
     NOTE(vs paper): 2000 rollouts, not 10,000 (3 M frames of 64x64x3 do not fit in a laptop's
     memory); V 1.5 epochs at lr 1e-3 ([WM code]: 10 at 1e-4); M 4000 updates of 32 x 500

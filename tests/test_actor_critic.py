@@ -1,9 +1,9 @@
 import pytest
 import torch
 
-from minidreamer.actor_critic import (Actor, ActorCriticConfig, Critic, ReturnNorm,
-                                      lambda_return, replay_return)
-from minidreamer.distributions import BoundedNormal
+from minidreamer.blocks.distributions import BoundedNormal
+from minidreamer.dreamer.actor_critic import (Actor, ActorCriticConfig, Critic, ReturnNorm,
+                                              lambda_return)
 
 
 def test_lambda_return_by_hand():
@@ -16,32 +16,6 @@ def test_lambda_return_by_hand():
     ret = lambda_return(torch.tensor([[1.0, 2.0, 3.0]]), torch.tensor([[1.0, 1.0, 0.0]]),
                         torch.tensor([[10.0, 20.0, 30.0, 40.0]]), discount=0.5, lambda_=0.5)
     assert torch.allclose(ret, torch.tensor([[8.5625, 10.25, 3.0]]))
-
-
-def test_replay_return_by_hand():
-    # T = 5 replayed steps: s0 (a reset), s1, s2 (terminal), s3 (the next episode's reset), s4;
-    # rewards of arriving 0, 1, 2, 0, 4; imagined returns boot 10..50; gamma = lambda = 0.5.
-    # R_4 = boot_4 = 50
-    # R_3 = r_4 + 0.5 * (0.5 * boot_4 + 0.5 * R_4)  = 4 + 0.5 * (25 + 25)   = 29
-    # R_2 = r_3 + ...  (s3 starts a new episode: weight 0, whatever its value) = 0 + 0.5 * 34.5
-    # R_1 = r_2 + 0.5 * 0 * (...)                    = 2 (s2 is terminal)
-    # R_0 = r_1 + 0.5 * (0.5 * boot_1 + 0.5 * R_1)  = 1 + 0.5 * (10 + 1)    = 6.5
-    ret, weight = replay_return(torch.tensor([[0.0, 1, 2, 0, 4]]),
-                                torch.tensor([[False, False, True, False, False]]),
-                                torch.tensor([[True, False, False, True, False]]),
-                                torch.tensor([[10.0, 20, 30, 40, 50]]), discount=0.5, lambda_=0.5)
-    assert torch.allclose(ret, torch.tensor([[6.5, 2.0, 17.25, 29.0]]))
-    assert weight.tolist() == [[1.0, 1.0, 0.0, 1.0]]
-    # a truncated episode (s2 last, not terminal): R_1 bootstraps from s2's imagined return alone
-    ret, weight = replay_return(torch.tensor([[0.0, 1, 2, 0, 4]]),
-                                torch.zeros(1, 5, dtype=torch.bool),
-                                torch.tensor([[True, False, False, True, False]]),
-                                torch.tensor([[10.0, 20, 30, 40, 50]]), discount=0.5, lambda_=0.5)
-    assert ret[0, 1] == 2 + 0.5 * 30
-    with pytest.raises(ValueError, match="at least 2 steps, got 1"):
-        replay_return(*(torch.zeros(1, 1),) * 4, 0.5, 0.5)
-    with pytest.raises(ValueError, match="replay_value must be >= 0.*got -0.3"):
-        ActorCriticConfig(replay_value=-0.3)
 
 
 def test_lambda_limits():
@@ -87,7 +61,7 @@ def test_actor_distributions():
 def test_entropy_bonus_sign():
     # Gradient descent on -eta * H must raise the entropy of a peaked policy.
     logits = torch.tensor([[4.0, 0.0, 0.0]], requires_grad=True)
-    from minidreamer.distributions import OneHotCategorical
+    from minidreamer.blocks.distributions import OneHotCategorical
     (-3e-4 * OneHotCategorical(logits).entropy().sum()).backward()
     assert logits.grad[0, 0] > 0  # descending lowers the dominant logit: flatter, more entropy
 

@@ -14,12 +14,14 @@ import torch
 from gymnasium import spaces
 
 from minidreamer import presets
-from minidreamer.__main__ import main
-from minidreamer.adapt import nearest_size
-from minidreamer.agent import Dreamer, load_checkpoint, save_checkpoint
-from minidreamer.envs import make_env
-from minidreamer.folder import load_run, setup_run
-from minidreamer.run import RunConfig, evaluate, train_agent
+from minidreamer.cli.main import main
+from minidreamer.dreamer.agent import Dreamer, load_checkpoint, save_checkpoint
+from minidreamer.envs.adapt import nearest_size
+from minidreamer.envs.make import make_env
+from minidreamer.run_folder import load_run, setup_run
+from minidreamer.training.evaluate import evaluate
+from minidreamer.training.loop import train_agent
+from minidreamer.training.run_config import RunConfig
 
 # A user's env, as a user writes it: 64 x 64 RGB frames, channels last, Discrete(5). A bright
 # square moves by the action; reward 1 when it sits on the target column.
@@ -200,28 +202,10 @@ def test_one_default_agent_for_every_env_but_atari():
         default, run = p.dreamer_for("AnyUser/Env-v0")
         assert run.env_id == "AnyUser/Env-v0" and run.size is None
         for env_id in ("minidreamer/Catch-v0", "minidreamer/Dodge-v0", "minidreamer/Road-v0",
-                       "CartPole-v1", "minidreamer.suite:MiniGrid-DoorKey-5x5-RGB-v0"):
+                       "CartPole-v1", "minidreamer.studies.suite:MiniGrid-DoorKey-5x5-RGB-v0"):
             assert p.dreamer_for(env_id)[0] == default, (name, env_id)
 
 
-def test_configs_flow_one_way():
-    """The modules whose configs presets composes import neither presets nor what sits above it
-    (folder, suite, the CLI), at the top or inside a function: the old circle run -> presets."""
-    import ast
-    import pathlib
-
-    import minidreamer
-
-    above = {"presets", "folder", "suite", "__main__"}
-    for name in ("run", "experiments", "pacman", "machine", "envs", "adapt", "agent"):
-        tree = ast.parse((pathlib.Path(minidreamer.__file__).parent / f"{name}.py").read_text())
-        found = set()
-        for node in ast.walk(tree):
-            if isinstance(node, ast.ImportFrom) and node.module:
-                found |= {node.module.split(".")[-1]} | {a.name for a in node.names}
-            elif isinstance(node, ast.Import):
-                found |= {a.name.split(".")[-1] for a in node.names}
-        assert not found & above, f"{name}.py imports {found & above}"
 
 
 def test_training_another_env_into_a_run_folder_loses_nothing(tmp_path):

@@ -5,14 +5,16 @@ import pytest
 import torch
 from gymnasium import spaces
 
-from minidreamer.actor_critic import ActorCriticConfig
-from minidreamer.agent import AgentConfig, Dreamer, load_checkpoint, save_checkpoint
-from minidreamer.envs import make_env
-from minidreamer.replay import Replay, ReplayConfig
-from minidreamer.rssm import RSSMConfig
-from minidreamer.run import RunConfig, read_metrics, train_agent
-from minidreamer.train import batch_to_torch, collect
-from minidreamer.world_model import WorldModelConfig, world_model_loss
+from minidreamer.dreamer.actor_critic import ActorCriticConfig
+from minidreamer.dreamer.agent import AgentConfig, Dreamer, load_checkpoint, save_checkpoint
+from minidreamer.dreamer.rssm import RSSMConfig
+from minidreamer.dreamer.world_model import batch_to_torch
+from minidreamer.dreamer.world_model import WorldModelConfig, world_model_loss
+from minidreamer.envs.make import make_env
+from minidreamer.training.collect import collect
+from minidreamer.training.loop import read_metrics, train_agent
+from minidreamer.training.run_config import RunConfig
+from minidreamer.training.replay import Replay, ReplayConfig
 
 TINY = AgentConfig(WorldModelConfig(cnn_depth=4, mlp_units=16, mlp_layers=1, num_bins=31),
                    RSSMConfig(deter_size=16, stoch_vars=2, stoch_classes=4, hidden=16),
@@ -39,33 +41,6 @@ def test_one_update_changes_every_parameter_group():
         changed = [not torch.equal(before[k], v) for k, v in agent.state_dict().items()
                    if k.startswith(group) and v.dtype.is_floating_point]
         assert changed and any(changed), group
-
-
-def test_the_replayed_returns_train_the_critic_only_when_weighted():
-    torch.manual_seed(0)
-    agent, replay, _ = catch_agent_and_replay()
-    wm, ac = agent.world_model, agent.actor_critic
-    batch = replay.sample(4, 8, np.random.default_rng(0))
-    tensors = batch_to_torch(batch)
-    data = {k: tensors[k] for k in ("reward", "is_terminal", "is_first")}
-    _, _, post = world_model_loss(wm, **tensors)
-    start = post.map(lambda x: x.detach().flatten(0, 1))
-    cont = 1.0 - data["is_terminal"].flatten().float()
-
-    def critic_loss(weight, replay):
-        ac.config = dataclasses.replace(ac.config, replay_value=weight)
-        torch.manual_seed(1)  # the same dream each time
-        _, loss, metrics = ac.losses(wm, start, cont, replay=replay)
-        return loss, metrics
-
-    plain, metrics = critic_loss(0.0, None)
-    assert "replay_value_loss" not in metrics
-    assert torch.equal(critic_loss(0.0, data)[0], plain)  # weight 0: exactly the v1 loss
-    weighted, metrics = critic_loss(0.3, data)
-    assert metrics["replay_value_loss"] > 0
-    assert torch.allclose(weighted, plain + 0.3 * metrics["replay_value_loss"])
-    agent.actor_critic.config = dataclasses.replace(ac.config, replay_value=0.3)
-    assert "replay_value_loss" in agent.train_step(batch)
 
 
 def test_the_discrete_update_refuses_start_states_that_are_not_one_hot():
@@ -118,21 +93,39 @@ def test_checkpoint_of_another_config_is_refused(tmp_path):
         load_checkpoint(Dreamer(TINY, env.observation_space, spaces.Discrete(4)), path)
 
 
-def test_a_checkpoint_older_than_a_config_field_loads_with_that_fields_default(tmp_path):
+def test_a_checkpoint_older_than_a_config_field_loads_as_it_was_made(tmp_path):
+    """A field added after a checkpoint was written takes the value that reproduces how it was
+    made (BEFORE_FIELD: DreamerV3's centred pixels), not today's default."""
+    agent, _, env = catch_agent_and_replay()
+    path = str(tmp_path / "ckpt.pt")
+    centred = dataclasses.replace(TINY, world_model=dataclasses.replace(TINY.world_model,
+                                                                        pixel_offset=0.5))
+    save_checkpoint(Dreamer(centred, env.observation_space, env.action_space), path)
+    data = torch.load(path, weights_only=True)
+    del data["config"]["world_model"]["pixel_offset"]  # as written before the field existed
+    torch.save(data, path)
+    load_checkpoint(Dreamer(centred, env.observation_space, env.action_space), path)
+    with pytest.raises(ValueError, match=r"world_model.pixel_offset: 0.5 -> 0.0"):
+        load_checkpoint(Dreamer(TINY, env.observation_space, env.action_space), path)
+    data["config"]["world_model"]["retired_field"] = 3  # a field this code does not know
+    torch.save(data, path)
+    with pytest.raises(ValueError, match=r"world_model.retired_field: 3 -> None"):
+        load_checkpoint(Dreamer(centred, env.observation_space, env.action_space), path)
+
+
+def test_a_checkpoint_with_a_removed_option_loads_only_at_the_value_the_code_still_means(
+        tmp_path):
     agent, _, env = catch_agent_and_replay()
     path = str(tmp_path / "ckpt.pt")
     save_checkpoint(agent, path)
     data = torch.load(path, weights_only=True)
-    del data["config"]["world_model"]["pixel_offset"]  # as written before the field existed
+    data["config"]["world_model"]["terminal_weight"] = 1.0  # the plain loss: what the code does
+    data["config"]["actor_critic"]["replay_value"] = 0.0
     torch.save(data, path)
     load_checkpoint(Dreamer(TINY, env.observation_space, env.action_space), path)
-    black_at_0 = AgentConfig(WorldModelConfig(**{**TINY.world_model.__dict__, "pixel_offset": 0.0}),
-                             TINY.rssm, TINY.actor_critic)
-    with pytest.raises(ValueError, match=r"world_model.pixel_offset: 0.5 -> 0.0"):
-        load_checkpoint(Dreamer(black_at_0, env.observation_space, env.action_space), path)
-    data["config"]["world_model"]["retired_field"] = 3  # a field this code does not know
+    data["config"]["actor_critic"]["replay_value"] = 0.3  # a loss the code no longer has
     torch.save(data, path)
-    with pytest.raises(ValueError, match=r"world_model.retired_field: 3 -> None"):
+    with pytest.raises(ValueError, match=r"no longer has: actor_critic.replay_value"):
         load_checkpoint(Dreamer(TINY, env.observation_space, env.action_space), path)
 
 
@@ -169,7 +162,7 @@ def test_tiny_training_run_end_to_end_and_resume(tmp_path):
 
 def test_evaluation_resets_the_state_on_reset_frames():
     """``first`` reaches the agent on each reset frame (gymnasium's autoreset step), as in training."""
-    from minidreamer.run import evaluate
+    from minidreamer.training.evaluate import evaluate
 
     class Recorder:
         state = prev_action = None

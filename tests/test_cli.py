@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from minidreamer.__main__ import build_parser, main
-from minidreamer.run import read_metrics
+from minidreamer.cli.main import build_parser, main
+from minidreamer.training.loop import read_metrics
 
 
 def test_help_documents_every_flag(capsys):
@@ -62,8 +62,6 @@ def test_worldmodels_bad_flags_are_named(tmp_path):
         main(["worldmodels", "--preset", "tiny", "--out", out, "--temperatures", "-1"])
     with pytest.raises(ValueError, match="rounds must be an int >= 0, got -2"):
         main(["worldmodels", "--preset", "tiny", "--out", out + "-r", "--rounds", "-2"])
-    with pytest.raises(ValueError, match="round_spread must be >= 0, got -1"):
-        main(["worldmodels", "--preset", "tiny", "--out", out + "-s", "--round-spread", "-1"])
     assert not os.path.exists(out + "-r")  # refused before any stage ran
 
 
@@ -101,7 +99,7 @@ def test_blackouts_command_trains_each_strategy_and_writes_its_table(tmp_path, c
 
 def test_precision_flag_sets_every_loop_and_refuses_a_bad_name(monkeypatch, capsys):
     from minidreamer import machine
-    from minidreamer.__main__ import main
+    from minidreamer.cli.main import main
     monkeypatch.delenv(machine.PRECISION_VAR, raising=False)
     with pytest.raises(ValueError, match=r"'half' \(--precision\) is not one of float32"):
         main(["train", "--env", "minidreamer/Catch-v0", "--out", "x", "--precision", "half"])
@@ -114,7 +112,7 @@ def test_precision_flag_sets_every_loop_and_refuses_a_bad_name(monkeypatch, caps
 
 def test_compile_flag_turns_the_compiled_losses_on(monkeypatch):
     from minidreamer import machine
-    from minidreamer.__main__ import main
+    from minidreamer.cli.main import main
     monkeypatch.setenv(machine.COMPILE_VAR, "0")  # monkeypatch restores it afterwards
     with pytest.raises(ValueError, match="nope/Env-v0"):  # the flag is applied before the env
         main(["train", "--env", "nope/Env-v0", "--out", "x", "--compile"])
@@ -156,8 +154,8 @@ def test_sigterm_in_train_agent_itself_checkpoints_and_restores_the_handler(tmp_
     import time
     out = tmp_path / "lib"
     code = ("import dataclasses, signal\n"
-            "from minidreamer.folder import setup_run\n"
-            "from minidreamer.run import train_agent\n"
+            "from minidreamer.run_folder import setup_run\n"
+            "from minidreamer.training.loop import train_agent\n"
             "_, agent, run = setup_run('minidreamer/Catch-v0', 'tiny')\n"
             "run = dataclasses.replace(run, steps=10**6, eval_every=100, checkpoint_every=10**6)\n"
             f"s = train_agent(agent, run, {str(out)!r}, progress=False)\n"
@@ -180,7 +178,7 @@ def test_sigterm_in_train_agent_itself_checkpoints_and_restores_the_handler(tmp_
 
 
 def test_suite_command_writes_one_row_per_env_and_seed_and_keeps_them(tmp_path, capsys):
-    from minidreamer.suite import COLUMNS
+    from minidreamer.studies.suite import COLUMNS
 
     out, table = str(tmp_path / "suite"), str(tmp_path / "suite.csv")
     argv = ["suite", "--preset", "tiny", "--out", out, "--table", table, "--seeds", "0", "1",
@@ -203,7 +201,7 @@ def test_suite_command_writes_one_row_per_env_and_seed_and_keeps_them(tmp_path, 
 
 
 def test_set_changes_the_agent_is_kept_for_eval_and_names_a_bad_setting(tmp_path, capsys):
-    from minidreamer.folder import load_run
+    from minidreamer.run_folder import load_run
 
     out = str(tmp_path / "run")
     argv = ["train", "--env", "minidreamer/Catch-v0", "--preset", "tiny", "--out", out,
@@ -232,7 +230,7 @@ def test_set_changes_the_agent_is_kept_for_eval_and_names_a_bad_setting(tmp_path
 
 
 def test_two_suite_calls_side_by_side_keep_each_others_rows(tmp_path, monkeypatch):
-    from minidreamer import suite
+    from minidreamer.studies import suite
 
     table = str(tmp_path / "suite.csv")
 
@@ -248,8 +246,8 @@ def test_two_suite_calls_side_by_side_keep_each_others_rows(tmp_path, monkeypatc
 
 def test_worldmodels_ships_v_and_m_and_evolves_c_in_the_shipped_dream(tmp_path, capsys):
     from minidreamer import presets
-    from minidreamer.dream import dream_returns
-    from minidreamer.wmfiles import load_shipped
+    from minidreamer.worldmodels.dream import dream_returns
+    from minidreamer.worldmodels.files import load_shipped
 
     shipped, out = str(tmp_path / "shipped"), str(tmp_path / "wm")
     assert main(["worldmodels", "--preset", "tiny", "--out", out, "--rounds", "0",
@@ -279,7 +277,7 @@ def test_worldmodels_ships_v_and_m_and_evolves_c_in_the_shipped_dream(tmp_path, 
 
 def test_shipped_v_and_m_refuse_what_does_not_fit(tmp_path):
     from minidreamer import presets
-    from minidreamer.wmfiles import load_shipped
+    from minidreamer.worldmodels.files import load_shipped
 
     shipped = str(tmp_path / "shipped")
     with pytest.raises(FileNotFoundError, match="no shipped vae.pt .* make it again with: CMD"):

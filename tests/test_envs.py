@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+from minidreamer.envs.blackout import Blackout, FixedBlackout, GrowingBlackout, RandomBlackout
+from minidreamer.envs.make import make_env
 import minidreamer.envs as envs
-from minidreamer.envs import Blackout, FixedBlackout, GrowingBlackout, RandomBlackout, make_env
 
 
 def test_reimport_does_not_warn():
@@ -179,7 +180,7 @@ def test_make_env_vizdoom():
 
 
 def test_random_returns_are_seeded_and_plausible():
-    from minidreamer.envs import random_returns
+    from minidreamer.envs.make import random_returns
 
     a = random_returns("minidreamer/Catch-v0", 200, seed=3, progress=False, size=16)
     b = random_returns("minidreamer/Catch-v0", 200, seed=3, progress=False, size=16)

@@ -8,14 +8,17 @@ import numpy as np
 import pytest
 import torch
 
-from minidreamer import experiments as X
 from minidreamer import presets
-from minidreamer.__main__ import main
-from minidreamer.agent import save_checkpoint
-from minidreamer.envs import (FixedBlackout, GrowingBlackout, RandomBlackout, blackout_spec,
-                              make_env, parse_blackout)
-from minidreamer.run import RunConfig, evaluate, make_envs, read_metrics, train_agent
-from minidreamer.world_model import world_model_loss
+from minidreamer.cli.main import main
+from minidreamer.dreamer.agent import save_checkpoint
+from minidreamer.dreamer.world_model import world_model_loss
+from minidreamer.envs.blackout import (FixedBlackout, GrowingBlackout, RandomBlackout,
+                                       blackout_spec, parse_blackout)
+from minidreamer.envs.make import make_env
+from minidreamer.studies import memory as X
+from minidreamer.training.evaluate import evaluate
+from minidreamer.training.loop import read_metrics, train_agent
+from minidreamer.training.run_config import RunConfig, make_envs
 
 TINY = presets.load_preset("tiny").transformer
 

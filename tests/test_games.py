@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+from minidreamer.envs.games import CatchEnv, DodgeEnv, RoadEnv
 import minidreamer.envs  # noqa: F401  (registers the minidreamer/* ids)
-from minidreamer.games import CatchEnv, DodgeEnv, RoadEnv
 
 IDS = ["minidreamer/Catch-v0", "minidreamer/Dodge-v0", "minidreamer/Road-v0"]
 

@@ -5,8 +5,8 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from minidreamer.folder import setup_run  # noqa: E402
-from minidreamer.imagined import draw_dream, dream_vs_real  # noqa: E402
+from minidreamer.dreamer.imagine import draw_dream, dream_vs_real  # noqa: E402
+from minidreamer.run_folder import setup_run  # noqa: E402
 
 
 @pytest.mark.parametrize("env_id, obs_shape", [("minidreamer/Catch-v0", (1, 16, 16)),

@@ -1,17 +1,19 @@
 """The iterative procedure of World Models: exploration, recorded real play, a round under tiny."""
 
 import dataclasses
+import json
 import os
 
 import numpy as np
 import pytest
 import torch
 
-from minidreamer import iterative, presets
-from minidreamer import worldmodels as W
-from minidreamer.dream import explore_moves, play_real
-from minidreamer.mdnrnn import MDNRNN
-from minidreamer.vae import VAE
+from minidreamer import presets
+from minidreamer.worldmodels import iterative
+from minidreamer.worldmodels import pipeline as W
+from minidreamer.worldmodels.dream import explore_moves, play_real
+from minidreamer.worldmodels.mdnrnn import MDNRNN
+from minidreamer.worldmodels.vae import VAE
 
 
 def test_explore_moves_hold_random_moves_and_leave_the_rest_to_c():
@@ -94,7 +96,7 @@ def test_round_settings_are_checked():
         dataclasses.replace(run, explore=1.5)
 
 
-def test_round_spread_plays_chunks_with_noisy_copies_of_c(tmp_path, monkeypatch):
+def test_a_round_is_played_by_c_in_chunks_and_remembers_its_settings(tmp_path, monkeypatch):
     played = []
 
     def fake_play_real(make_game, vae, rnn, config, params, episodes, seed, **kwargs):
@@ -106,29 +108,25 @@ def test_round_spread_plays_chunks_with_noisy_copies_of_c(tmp_path, monkeypatch)
     monkeypatch.setattr(iterative, "play_real", fake_play_real)
     tiny = presets.load_preset("tiny").worldmodels
     params = np.arange(400, dtype=float) / 400
-    for spread, folder in ((0.0, "plain"), (0.1, "spread")):
-        run = dataclasses.replace(tiny, round_episodes=2 * W.CHUNK + 1, round_spread=spread)
-        iterative.collect_with_controller(run, str(tmp_path / folder), None, None,
-                                          run.controller, params, seed=5)
-    plain, spread = played[:3], played[3:]
-    assert [n for _, n, _ in spread] == [W.CHUNK, W.CHUNK, 1]  # three chunks, the last short
-    assert all(np.array_equal(p, params) for p, _, _ in plain)  # spread 0: C plays every chunk
-    assert np.array_equal(spread[0][0], params)  # the first chunk is C's own
-    noise = [p - params for p, _, _ in spread[1:]]
-    assert not np.allclose(noise[0], noise[1])  # each later chunk its own controller
-    assert all(0.08 < n.std() < 0.12 and abs(n.mean()) < 0.02 for n in noise)
-    with pytest.raises(ValueError, match="round_spread must be >= 0, got -0.1"):
-        dataclasses.replace(tiny, round_spread=-0.1)
-    # A round folder remembers what played it: the same settings reuse it, others are refused.
-    folder = str(tmp_path / "spread")
+    run = dataclasses.replace(tiny, round_episodes=2 * W.CHUNK + 1)
+    folder = str(tmp_path / "round")
     iterative.collect_with_controller(run, folder, None, None, run.controller, params, seed=5)
-    assert len(played) == 6  # every chunk was there already
-    with pytest.raises(ValueError, match="round_spread: 0.1 -> 0.2.*another --out"):
-        iterative.collect_with_controller(dataclasses.replace(run, round_spread=0.2), folder,
+    assert [n for _, n, _ in played] == [W.CHUNK, W.CHUNK, 1]  # three chunks, the last short
+    assert [s for _, _, s in played] == [5, 5 + W.CHUNK, 5 + 2 * W.CHUNK]
+    assert all(np.array_equal(p, params) for p, _, _ in played)  # C plays every chunk
+    # A round folder remembers what played it: the same settings reuse it, others are refused.
+    iterative.collect_with_controller(run, folder, None, None, run.controller, params, seed=5)
+    assert len(played) == 3  # every chunk was there already
+    with pytest.raises(ValueError, match="explore: 0.5 -> 0.2.*another --out"):
+        iterative.collect_with_controller(dataclasses.replace(run, explore=0.2), folder,
                                           None, None, run.controller, params, seed=5)
+    # a round recorded when rounds had a spread setting, at 0 (C alone): the same round
+    settings = json.load(open(os.path.join(folder, "round.json")))
+    json.dump({**settings, "round_spread": 0.0}, open(os.path.join(folder, "round.json"), "w"))
+    iterative.collect_with_controller(run, folder, None, None, run.controller, params, seed=5)
     with pytest.raises(ValueError, match="seed: 5 -> 6"):
         iterative.collect_with_controller(run, folder, None, None, run.controller, params, seed=6)
     os.remove(os.path.join(folder, "round.json"))  # a round from before the settings were kept
     with pytest.raises(ValueError, match="no round.json.*delete"):
         iterative.collect_with_controller(run, folder, None, None, run.controller, params, seed=5)
-    assert len(played) == 6
+    assert len(played) == 3

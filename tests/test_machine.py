@@ -7,12 +7,13 @@ import pytest
 import torch
 
 from minidreamer import machine
-from minidreamer.agent import Dreamer, load_checkpoint, save_checkpoint
-from minidreamer.distributions import OneHotCategorical
-from minidreamer.envs import make_env
-from minidreamer.replay import Replay, ReplayConfig
-from minidreamer.train import batch_to_torch, collect
-from minidreamer.world_model import world_model_loss
+from minidreamer.blocks.distributions import OneHotCategorical
+from minidreamer.dreamer.agent import Dreamer, load_checkpoint, save_checkpoint
+from minidreamer.dreamer.world_model import batch_to_torch
+from minidreamer.dreamer.world_model import world_model_loss
+from minidreamer.envs.make import make_env
+from minidreamer.training.collect import collect
+from minidreamer.training.replay import Replay, ReplayConfig
 from tests.test_agent import TINY, catch_agent_and_replay
 
 
@@ -40,6 +41,9 @@ def test_a_bad_precision_is_refused_with_its_name(monkeypatch):
         machine.precision()
     with pytest.raises(ValueError, match="'fp8'"):
         machine.check_precision("fp8")
+    with pytest.raises(ValueError, match=r"'half' \(from \$MINIDREAMER_PRECISION\)"):
+        catch_agent_and_replay()  # the agent decides its precision when it is built
+    monkeypatch.delenv(machine.PRECISION_VAR)
     env = catch_agent_and_replay()[2]
     with pytest.raises(ValueError, match="'fp16' is not one of float32, bfloat16, auto"):
         Dreamer(TINY, env.observation_space, env.action_space, precision="fp16")
@@ -85,13 +89,15 @@ def test_a_bf16_update_gives_the_float32_losses_and_keeps_float32_parameters(mon
     assert all(v.dtype == torch.float32 for s in agent16.wm_opt.state.values() for v in s.values()
                if torch.is_tensor(v) and v.dim() > 0)
     # bf16 keeps 8 bits of mantissa: 2^-9 = 0.2 % relative rounding per product, over a few
-    # layers. Seen over seeds 0-2: image, reward, critic and entropy within 1.6 %; continue
-    # within 0.033 nats and the KL (0.09-0.27 nats here, free nats 0) within 0.022 nats: the KL
-    # of two nearly equal distributions is a small difference of logits, where rounding shows.
+    # layers. Seen over seeds 0-2: image, reward, critic and entropy within 1.6 %; the KL
+    # (0.09-0.27 nats here, free nats 0) within 0.022 nats: the KL of two nearly equal
+    # distributions is a small difference of logits, where rounding shows; continue, on the
+    # posterior's and the prior's features (prior_heads), within 0.056 nats.
     for key in ("loss_image", "loss_reward", "critic_loss", "entropy"):
         assert m16[key] == pytest.approx(m32[key], rel=0.03), key
-    for key in ("loss_cont", "loss_dyn", "loss_rep"):
+    for key in ("loss_dyn", "loss_rep"):
         assert m16[key] == pytest.approx(m32[key], abs=0.05), key
+    assert m16["loss_cont"] == pytest.approx(m32["loss_cont"], abs=0.1)
 
 
 def test_a_bf16_update_of_the_discrete_agent_runs_and_stays_float32():

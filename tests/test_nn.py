@@ -1,8 +1,8 @@
 import pytest
 import torch
 
-from minidreamer import nn
-from minidreamer.nn import MLP, ConvDecoder, ConvEncoder, check_image_size, one_hot_features
+from minidreamer.blocks import nn
+from minidreamer.blocks.nn import MLP, ConvDecoder, ConvEncoder, check_image_size, one_hot_features
 
 
 @pytest.mark.parametrize("size,layers", [(8, 1), (16, 2), (32, 3), (64, 4), (128, 5)])

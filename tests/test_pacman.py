@@ -9,12 +9,14 @@ import numpy as np
 import pytest
 import torch
 
-from minidreamer import __main__ as cli
-from minidreamer import pacman, presets
-from minidreamer.agent import Dreamer, load_checkpoint, save_checkpoint
-from minidreamer.envs import make_env
-from minidreamer.folder import load_run
-from minidreamer.run import REPLAY_MODES, RunConfig, evaluate, make_replay
+from minidreamer.cli import main as cli
+from minidreamer import presets
+from minidreamer.dreamer.agent import Dreamer, load_checkpoint, save_checkpoint
+from minidreamer.envs.make import make_env
+from minidreamer.run_folder import load_run
+from minidreamer.studies import pacman
+from minidreamer.training.evaluate import evaluate
+from minidreamer.training.run_config import REPLAY_MODES, RunConfig, make_replay
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHIPPED = [ROOT / "data" / "mspacman_100k", ROOT / "data" / "mspacman_small"]  # notebook 05

@@ -3,7 +3,7 @@ import dataclasses
 import pytest
 import torch
 
-from minidreamer import presets
+from minidreamer import machine, presets
 
 
 def test_default_is_small(monkeypatch):
@@ -37,12 +37,12 @@ def test_presets_grow_and_are_frozen():
 def test_device(monkeypatch):
     monkeypatch.delenv("MINIDREAMER_DEVICE", raising=False)
     expected = "cuda" if torch.cuda.is_available() else "cpu"
-    assert presets.device().type == expected
+    assert machine.device().type == expected
     monkeypatch.setenv("MINIDREAMER_DEVICE", "cpu")
-    assert presets.device() == torch.device("cpu")
+    assert machine.device() == torch.device("cpu")
     monkeypatch.setenv("MINIDREAMER_DEVICE", "gpu0")
     with pytest.raises(ValueError, match="gpu0"):
-        presets.device()
+        machine.device()
     monkeypatch.setenv("MINIDREAMER_DEVICE", "cpu")
     assert presets.describe(presets.tiny()).startswith("preset: tiny · device: cpu · precision: ")
     assert presets.describe(presets.tiny()).startswith("preset: tiny · device: ")

@@ -17,7 +17,7 @@ recalled 1.000 at each seed; M = 6 scored 0.233, 0.256, 0.250, 0.275.
 import pytest
 import torch
 
-from minidreamer.transformer import TransformerConfig, TransformerDynamics
+from minidreamer.transformer.core import TransformerConfig, TransformerDynamics
 
 V, TEST = 4, 1024
 

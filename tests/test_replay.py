@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from minidreamer.replay import Replay, ReplayConfig
+from minidreamer.training.replay import Replay, ReplayConfig
 
 
 def fill(replay, steps, episode_len=5, streams=1, image=(1, 8, 8)):

@@ -2,7 +2,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from minidreamer.rssm import RSSM, NormGRUCell, RSSMConfig, State
+from minidreamer.dreamer.rssm import RSSM, NormGRUCell, RSSMConfig, State
 
 CFG = RSSMConfig(deter_size=16, stoch_vars=4, stoch_classes=5, hidden=12)
 B, T, E, A = 3, 6, 7, 2
@@ -92,7 +92,7 @@ def test_observe_equals_obs_step_run_over_the_sequence(monkeypatch):
     """observe computes the prior after its loop (it reads h alone): the same posteriors, prior
     logits and h as obs_step step by step. Sampling is made deterministic (the mode) so that the
     two orders of random draws cannot differ; gradients are compared too."""
-    from minidreamer.distributions import OneHotCategorical
+    from minidreamer.blocks.distributions import OneHotCategorical
     monkeypatch.setattr(OneHotCategorical, "sample", OneHotCategorical.mode)
     rssm = make()
     embed = torch.randn(B, T, E, requires_grad=True)

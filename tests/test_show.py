@@ -3,20 +3,21 @@ import inspect
 
 import pytest
 
-from minidreamer import nn, replay
+from minidreamer.blocks import nn
 from minidreamer.show import show, source_of
+from minidreamer.training import replay
 
 
 def test_function_header_and_source():
     header, code = source_of(nn.check_image_size)
     lines, start = inspect.getsourcelines(nn.check_image_size)
-    assert header == f"minidreamer/nn.py  L{start}-{start + len(lines) - 1}"
+    assert header == f"minidreamer/blocks/nn.py  L{start}-{start + len(lines) - 1}"
     assert code.startswith("def check_image_size(")
 
 
 def test_method_is_dedented():
     header, code = source_of(replay.Replay.sample)
-    assert header.startswith("minidreamer/replay.py  L")
+    assert header.startswith("minidreamer/training/replay.py  L")
     assert code.startswith("def sample(")  # dedented out of the class body
 
 
@@ -30,7 +31,7 @@ def test_class_and_property():
 def test_plain_text_outside_ipython(capsys):
     show(nn.MLP.forward)
     out = capsys.readouterr().out
-    assert out.startswith("# minidreamer/nn.py  L")
+    assert out.startswith("# minidreamer/blocks/nn.py  L")
     assert "def forward(self, x" in out
 
 

@@ -3,11 +3,13 @@ import pytest
 import torch
 from gymnasium import spaces
 
-from minidreamer.envs import make_env
-from minidreamer.replay import Replay, ReplayConfig
-from minidreamer.rssm import RSSMConfig
-from minidreamer.train import action_size, collect, encode_action, train_world_model
-from minidreamer.world_model import WorldModel, WorldModelConfig
+from minidreamer.dreamer.rssm import RSSMConfig
+from minidreamer.dreamer.world_model import WorldModel, WorldModelConfig
+from minidreamer.envs.make import make_env
+from minidreamer.envs.spaces import action_size, encode_action
+from minidreamer.training.collect import collect
+from minidreamer.training.fit import train_world_model
+from minidreamer.training.replay import Replay, ReplayConfig
 
 
 def test_collect_stores_terminal_and_reset_frames():

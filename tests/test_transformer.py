@@ -7,11 +7,11 @@ import torch.nn.functional as F
 from gymnasium import spaces
 
 from minidreamer import presets
-from minidreamer.agent import Dreamer, load_checkpoint, save_checkpoint
-from minidreamer.distributions import OneHotCategorical
-from minidreamer.gtrxl import GatedLayer, GRUGate, attention, distance_bucket
-from minidreamer.transformer import TransformerConfig, TransformerDynamics
-from minidreamer.world_model import WorldModel, WorldModelConfig, world_model_loss
+from minidreamer.blocks.distributions import OneHotCategorical
+from minidreamer.dreamer.agent import Dreamer, load_checkpoint, save_checkpoint
+from minidreamer.dreamer.world_model import WorldModel, WorldModelConfig, world_model_loss
+from minidreamer.transformer.core import TransformerConfig, TransformerDynamics
+from minidreamer.transformer.gates import GatedLayer, GRUGate, attention, distance_bucket
 
 CFG = TransformerConfig(layers=2, heads=2, head_size=4, inner=16, dropout=0.0, memory_length=3,
                         stoch_vars=3, stoch_classes=4, hidden=8)
@@ -317,37 +317,36 @@ def test_the_transformer_core_learns_a_deterministic_toy_env():
     assert model_acc > 0.7 and copy_acc < 0.4, (model_acc, copy_acc)
 
 
-def test_the_cores_own_learning_rate_warms_up_and_resumes(tmp_path):
-    agent, run = tiny_transformer_agent(lr=4e-3, warmup=4)
+def test_the_cores_learning_rate_warms_up_and_resumes(tmp_path):
+    agent, run = tiny_transformer_agent(warmup=4)
+    lr = agent.config.world_model.lr
     core, rest = agent.wm_opt.param_groups
     core_params = {id(p) for p in agent.world_model.dynamics.parameters()}
     assert {id(p) for p in core["params"]} == core_params
-    assert rest["lr"] == agent.config.world_model.lr
+    assert rest["lr"] == lr
     batch = fake_batch(run.batch_size, run.seq_len, run.size, np.random.default_rng(0))
     seen = []
     for _ in range(2):
         agent.train_step(batch)
         seen.append(core["lr"])
-    assert seen == pytest.approx([1e-3, 2e-3]) and rest["lr"] == agent.config.world_model.lr
+    assert seen == pytest.approx([lr / 4, lr / 2]) and rest["lr"] == lr
     path = str(tmp_path / "ckpt.pt")
     save_checkpoint(agent, path)
-    again, _ = tiny_transformer_agent(lr=4e-3, warmup=4)
+    again, _ = tiny_transformer_agent(warmup=4)
     load_checkpoint(again, path)
     for _ in range(3):
         again.train_step(batch)
         seen.append(again.wm_opt.param_groups[0]["lr"])
-    assert seen[2:] == pytest.approx([3e-3, 4e-3, 4e-3])  # on from update 3, then flat
-    plain, _ = tiny_transformer_agent()  # neither: one group, as the GRU's and old checkpoints
+    assert seen[2:] == pytest.approx([0.75 * lr, lr, lr])  # on from update 3, then flat
+    plain, _ = tiny_transformer_agent(warmup=0)  # no warm-up: one group, as the GRU's
     assert len(plain.wm_opt.param_groups) == 1
     with pytest.raises(ValueError, match="TransformerConfig.warmup must be an int >= 0, got -1"):
         TransformerConfig(warmup=-1)
-    with pytest.raises(ValueError, match="TransformerConfig.lr must be None or > 0, got 0"):
-        TransformerConfig(lr=0)
 
 
 def test_checkpoints_ignore_the_settings_of_the_core_not_in_use(tmp_path):
     # A GRU agent's checkpoint holds transformer settings it never built (and the other way
-    # round); a change of those defaults (#22's) must not lock users out of their runs.
+    # round); a change of those defaults must not lock users out of their runs.
     agent, _ = tiny_transformer_agent()
     obs = spaces.Box(0, 255, agent.world_model.obs_shape, np.uint8)
 
@@ -365,5 +364,5 @@ def test_checkpoints_ignore_the_settings_of_the_core_not_in_use(tmp_path):
         load_checkpoint(variant("gru", deter=24), path)
     save_checkpoint(variant("transformer"), path)
     load_checkpoint(variant("transformer", deter=24), path)  # unused RSSM: loads
-    with pytest.raises(ValueError, match=r"transformer.warmup: 0 -> 7"):
+    with pytest.raises(ValueError, match=r"transformer.warmup: 200 -> 7"):
         load_checkpoint(variant("transformer", warmup=7), path)

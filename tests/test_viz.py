@@ -6,7 +6,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from minidreamer import viz  # noqa: E402
-from minidreamer.replay import Replay, ReplayConfig  # noqa: E402
+from minidreamer.training.replay import Replay, ReplayConfig  # noqa: E402
 
 
 def frames(t=4, c=1, size=8):

@@ -4,11 +4,12 @@ import numpy as np
 import pytest
 import torch
 
-from minidreamer.controller import ControllerConfig
-from minidreamer.dream import DreamEnv
-from minidreamer.mdnrnn import MDNRNN, MDNRNNConfig
-from minidreamer.vae import VAE, VAEConfig
-from minidreamer.widgets import DreamPlayer, LatentExplorer, dream_player, latent_sliders, png
+from minidreamer.worldmodels.controller import ControllerConfig
+from minidreamer.worldmodels.dream import DreamEnv
+from minidreamer.worldmodels.mdnrnn import MDNRNN, MDNRNNConfig
+from minidreamer.worldmodels.vae import VAE, VAEConfig
+from minidreamer.worldmodels.widgets import (DreamPlayer, LatentExplorer, dream_player,
+                                             latent_sliders, png)
 
 
 @pytest.fixture

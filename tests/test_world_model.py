@@ -1,13 +1,15 @@
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
 from gymnasium import spaces
 
-from minidreamer.planner import CEMPlanner, PlannerConfig
-from minidreamer.rssm import RSSMConfig
-from minidreamer.world_model import (WorldModel, WorldModelConfig, open_loop, to_observation,
-                                      world_model_loss)
+from minidreamer.dreamer.planner import CEMPlanner, PlannerConfig
+from minidreamer.dreamer.rssm import RSSMConfig
+from minidreamer.dreamer.world_model import (WorldModel, WorldModelConfig, open_loop,
+                                             to_observation, world_model_loss)
 
 TINY_WM = WorldModelConfig(cnn_depth=4, mlp_units=32, mlp_layers=1, num_bins=31, lr=1e-3)
 TINY_RSSM = RSSMConfig(deter_size=32, stoch_vars=4, stoch_classes=4, hidden=32)
@@ -37,7 +39,8 @@ def test_loss_terms_and_gradients():
 @pytest.mark.parametrize("decoder", [True, False])
 def test_decoder_switch_decides_whether_pixels_shape_the_latent(decoder):
     torch.manual_seed(0)
-    config = WorldModelConfig(**{**TINY_WM.__dict__, "decoder": decoder})
+    # a decoder drawn at random (not flat), so that its every layer gets a gradient at once
+    config = dataclasses.replace(TINY_WM, decoder=decoder, decoder_zero_init=False)
     wm = WorldModel(config, (1, 16, 16), 3, TINY_RSSM)
     _, terms, _ = world_model_loss(wm, **image_batch())
     upstream = list(wm.encoder.parameters()) + list(wm.dynamics.parameters())
@@ -164,7 +167,7 @@ def test_pixel_offset_outside_0_1_is_refused():
 
 
 def test_vector_scale_divides_each_coordinates_error_by_its_batch_variance():
-    from minidreamer.world_model import reconstruction_error
+    from minidreamer.dreamer.world_model import reconstruction_error
 
     torch.manual_seed(0)
     rssm = RSSMConfig(deter_size=16, stoch_vars=2, stoch_classes=4, hidden=16)
@@ -186,23 +189,17 @@ def test_vector_scale_divides_each_coordinates_error_by_its_batch_variance():
                           torch.full((2, 3), 0.5 * 0.01 * 256))
 
 
-def test_terminal_weight_scales_the_continue_loss_of_terminal_steps_only():
-    # With the head's output layer at zero every logit is 0 and every step's BCE is ln 2, so the
-    # mean over B * T = 10 steps with k terminal ones weighted w is ln 2 * (10 - k + w k) / 10.
+def test_the_continue_loss_is_the_plain_mean_over_steps():
+    # With the head's output layer at zero every logit is 0 and every step's BCE is ln 2,
+    # terminal or not, so the mean over B * T steps is ln 2 ([DV3]: terminal steps weigh the same).
     batch = image_batch()
-    batch["is_terminal"][0, 2] = batch["is_terminal"][1, 4] = True  # k = 2
-    losses = []
-    for w in (1.0, 10.0):
-        torch.manual_seed(0)
-        config = WorldModelConfig(**{**TINY_WM.__dict__, "terminal_weight": w})
-        wm = WorldModel(config, (1, 16, 16), 3, TINY_RSSM)
-        torch.nn.init.zeros_(wm.cont_head.net[-1].weight)
-        torch.nn.init.zeros_(wm.cont_head.net[-1].bias)
-        losses.append(world_model_loss(wm, **batch)[1]["loss_cont"].item())
-    assert losses[0] == pytest.approx(np.log(2))  # w = 1 is the plain mean ([DV3])
-    assert losses[1] == pytest.approx(np.log(2) * (8 + 10 * 2) / 10)
-    with pytest.raises(ValueError, match="terminal_weight must be >= 1"):
-        WorldModelConfig(terminal_weight=0.5)
+    batch["is_terminal"][0, 2] = batch["is_terminal"][1, 4] = True
+    torch.manual_seed(0)
+    config = dataclasses.replace(TINY_WM, prior_heads=0.0)
+    wm = WorldModel(config, (1, 16, 16), 3, TINY_RSSM)
+    torch.nn.init.zeros_(wm.cont_head.net[-1].weight)
+    torch.nn.init.zeros_(wm.cont_head.net[-1].bias)
+    assert world_model_loss(wm, **batch)[1]["loss_cont"].item() == pytest.approx(np.log(2))
 
 
 @pytest.mark.parametrize("dynamics", ["gru", "transformer"])

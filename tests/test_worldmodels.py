@@ -8,11 +8,13 @@ import pytest
 import torch
 
 from minidreamer import presets
-from minidreamer import worldmodels as W
-from minidreamer.controller import LEFT, RIGHT, STAY, ControllerConfig, evolve, to_discrete
-from minidreamer.dream import DreamEnv, LatentGameEnv, dream_returns, play
-from minidreamer.mdnrnn import MDNOutput, MDNRNN, MDNRNNConfig, mdn_nll, mdnrnn_loss, sample_mdn
-from minidreamer.vae import VAE, VAEConfig, gaussian_kl, vae_loss
+from minidreamer.worldmodels import pipeline as W
+from minidreamer.worldmodels.controller import (LEFT, RIGHT, STAY, ControllerConfig, evolve,
+                                                to_discrete)
+from minidreamer.worldmodels.dream import DreamEnv, LatentGameEnv, dream_returns, play
+from minidreamer.worldmodels.mdnrnn import (MDNOutput, MDNRNN, MDNRNNConfig, mdn_nll, mdnrnn_loss,
+                                            sample_mdn)
+from minidreamer.worldmodels.vae import VAE, VAEConfig, gaussian_kl, vae_loss
 
 
 def squares(n=64, seed=0):
@@ -124,7 +126,7 @@ class _Clock:  # a clock that advances one second each time it is read
 
 
 def test_stopped_cma_es_resumes_as_if_never_stopped(tmp_path, monkeypatch):
-    monkeypatch.setattr("minidreamer.controller.time", _Clock())
+    monkeypatch.setattr("minidreamer.worldmodels.controller.time", _Clock())
     target = np.array([0.5, -0.3, 0.2, 0.1])
     config = ControllerConfig(popsize=6, generations=8, sigma0=0.3, final_dreams=1)
     calls = []
@@ -345,7 +347,7 @@ def test_the_shipped_long_v_and_m_load_decode_and_dream():
     import json
     import os
 
-    from minidreamer.wmfiles import load_shipped
+    from minidreamer.worldmodels.files import load_shipped
 
     folder = os.path.join(os.path.dirname(__file__), "..", "data", "worldmodels_long")
     for name in ("vae.pt", "mdnrnn.pt", "starts.npz"):
