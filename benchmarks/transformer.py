@@ -28,8 +28,7 @@ import torch.nn.functional as F
 from minidreamer import machine, presets
 from minidreamer.blocks.distributions import OneHotCategorical
 from minidreamer.dreamer.rssm import RSSMConfig
-from minidreamer.dreamer.world_model import batch_to_torch
-from minidreamer.dreamer.world_model import WorldModel, world_model_loss
+from minidreamer.dreamer.world_model import WorldModel, batch_to_torch, world_model_loss
 from minidreamer.transformer.core import TransformerConfig, TransformerDynamics
 from update import fake_batch  # benchmarks/update.py: a replay-shaped batch of random frames
 

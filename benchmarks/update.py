@@ -35,8 +35,7 @@ from minidreamer import machine, presets
 from minidreamer.dreamer.actor_critic import ActorCriticConfig
 from minidreamer.dreamer.agent import AgentConfig, Dreamer
 from minidreamer.dreamer.rssm import RSSMConfig
-from minidreamer.dreamer.world_model import batch_to_torch
-from minidreamer.dreamer.world_model import WorldModelConfig, world_model_loss
+from minidreamer.dreamer.world_model import WorldModelConfig, batch_to_torch, world_model_loss
 
 PORT = AgentConfig(WorldModelConfig(cnn_depth=16, mlp_units=256),
                    RSSMConfig(deter_size=256, stoch_vars=32, stoch_classes=32, hidden=256),

@@ -2,8 +2,8 @@ import pytest
 import torch
 
 from minidreamer.blocks.distributions import BoundedNormal
-from minidreamer.dreamer.actor_critic import (Actor, ActorCriticConfig, Critic, ReturnNorm,
-                                              lambda_return)
+from minidreamer.dreamer.actor_critic import (MAX_STD, MIN_STD, UNIMIX, Actor, ActorCriticConfig,
+                                              Critic, ReturnNorm, lambda_return)
 
 
 def test_lambda_return_by_hand():
@@ -49,13 +49,13 @@ def test_actor_distributions():
     dist = actor(torch.randn(5, 8))
     a = dist.sample()
     assert a.shape == (5, 3) and torch.all(a.sum(-1) == 1)
-    assert torch.all(dist.probs >= cfg.unimix / 3 - 1e-6)
+    assert torch.all(dist.probs >= UNIMIX / 3 - 1e-6)
     cont = Actor(cfg, 8, 2, discrete=False)(torch.randn(5, 8))
     x = cont.sample()
     assert x.shape == (5, 2) and x.abs().max() <= 1
     assert cont.log_prob(x).shape == (5,) and cont.entropy().shape == (5,)
     std = cont.dist.stddev
-    assert torch.all((std >= cfg.min_std) & (std <= cfg.max_std))
+    assert torch.all((std >= MIN_STD) & (std <= MAX_STD))
 
 
 def test_entropy_bonus_sign():
@@ -77,7 +77,7 @@ def test_bounded_normal_clips_forward_passes_gradient():
 
 
 def test_critic_targets_and_slow_copy():
-    cfg = ActorCriticConfig(units=16, layers=1, num_bins=41, slow_critic_decay=0.5)
+    cfg = ActorCriticConfig(units=16, layers=1, num_bins=41)
     critic = Critic(cfg, 4)
     feats = torch.randn(2, 3, 4)
     assert torch.allclose(critic.value(feats), torch.zeros(2, 3), atol=1e-5)  # zero init
@@ -88,7 +88,7 @@ def test_critic_targets_and_slow_copy():
         opt.zero_grad()
         loss.backward()
         opt.step()
-        critic.update_slow()
+        critic.update_slow(decay=0.5)
     assert torch.allclose(critic.value(feats), target, atol=0.3)
     assert torch.allclose(critic.value(feats, slow=True), target, atol=0.6)
     assert all(p.grad is None for p in critic.slow.parameters())

@@ -8,8 +8,7 @@ from gymnasium import spaces
 from minidreamer.dreamer.actor_critic import ActorCriticConfig
 from minidreamer.dreamer.agent import AgentConfig, Dreamer, load_checkpoint, save_checkpoint
 from minidreamer.dreamer.rssm import RSSMConfig
-from minidreamer.dreamer.world_model import batch_to_torch
-from minidreamer.dreamer.world_model import WorldModelConfig, world_model_loss
+from minidreamer.dreamer.world_model import WorldModelConfig
 from minidreamer.envs.make import make_env
 from minidreamer.training.collect import collect
 from minidreamer.training.loop import read_metrics, train_agent

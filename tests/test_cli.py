@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from minidreamer.cli.main import build_parser, main
+from minidreamer.cli.main import main, run
+from minidreamer.cli.parser import build_parser
 from minidreamer.training.loop import read_metrics
 
 
@@ -33,8 +34,10 @@ def test_bad_input_is_named(tmp_path, capsys):
         main(["train", "--env", "minidreamer/Catch-v0", "--preset", "huge", "--out", str(tmp_path)])
     with pytest.raises(ValueError, match="gymnasium cannot make 'Nope-v0'"):
         main(["train", "--env", "Nope-v0", "--preset", "tiny", "--out", str(tmp_path)])
-    assert main(["eval", "--checkpoint", str(tmp_path / "missing.pt")]) == 2
-    assert "no checkpoint" in capsys.readouterr().err
+    with pytest.raises(FileNotFoundError, match="no checkpoint at .*missing.pt"):
+        main(["eval", "--checkpoint", str(tmp_path / "missing.pt")])
+    assert run(["eval", "--checkpoint", str(tmp_path / "missing.pt")]) == 2  # the shell's view
+    assert "error: no checkpoint" in capsys.readouterr().err
 
 
 def test_worldmodels_command_writes_the_temperature_table(tmp_path, capsys):
@@ -99,7 +102,7 @@ def test_blackouts_command_trains_each_strategy_and_writes_its_table(tmp_path, c
 
 def test_precision_flag_sets_every_loop_and_refuses_a_bad_name(monkeypatch, capsys):
     from minidreamer import machine
-    from minidreamer.cli.main import main
+    from minidreamer.cli.main import main, run
     monkeypatch.delenv(machine.PRECISION_VAR, raising=False)
     with pytest.raises(ValueError, match=r"'half' \(--precision\) is not one of float32"):
         main(["train", "--env", "minidreamer/Catch-v0", "--out", "x", "--precision", "half"])
@@ -112,7 +115,7 @@ def test_precision_flag_sets_every_loop_and_refuses_a_bad_name(monkeypatch, caps
 
 def test_compile_flag_turns_the_compiled_losses_on(monkeypatch):
     from minidreamer import machine
-    from minidreamer.cli.main import main
+    from minidreamer.cli.main import main, run
     monkeypatch.setenv(machine.COMPILE_VAR, "0")  # monkeypatch restores it afterwards
     with pytest.raises(ValueError, match="nope/Env-v0"):  # the flag is applied before the env
         main(["train", "--env", "nope/Env-v0", "--out", "x", "--compile"])

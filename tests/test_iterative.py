@@ -9,8 +9,7 @@ import pytest
 import torch
 
 from minidreamer import presets
-from minidreamer.worldmodels import iterative
-from minidreamer.worldmodels import pipeline as W
+from minidreamer.worldmodels import iterative, pipeline as W
 from minidreamer.worldmodels.dream import explore_moves, play_real
 from minidreamer.worldmodels.mdnrnn import MDNRNN
 from minidreamer.worldmodels.vae import VAE

@@ -9,8 +9,7 @@ import torch
 from minidreamer import machine
 from minidreamer.blocks.distributions import OneHotCategorical
 from minidreamer.dreamer.agent import Dreamer, load_checkpoint, save_checkpoint
-from minidreamer.dreamer.world_model import batch_to_torch
-from minidreamer.dreamer.world_model import world_model_loss
+from minidreamer.dreamer.world_model import batch_to_torch, world_model_loss
 from minidreamer.envs.make import make_env
 from minidreamer.training.collect import collect
 from minidreamer.training.replay import Replay, ReplayConfig

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from minidreamer.cli import main as cli
+from minidreamer.cli import parser as cli_parser
 from minidreamer import presets
 from minidreamer.dreamer.agent import Dreamer, load_checkpoint, save_checkpoint
 from minidreamer.envs.make import make_env
@@ -50,8 +51,8 @@ def test_each_ablation_changes_one_thing_and_bad_names_are_named():
 
 
 def test_cli_choices_match_the_library():
-    assert tuple(m.replace("_", "-") for m in REPLAY_MODES) == cli.REPLAY_CHOICES
-    assert tuple(pacman.ABLATIONS) == cli.ABLATION_NAMES
+    assert tuple(m.replace("_", "-") for m in REPLAY_MODES) == cli_parser.REPLAY_CHOICES
+    assert tuple(pacman.ABLATIONS) == cli_parser.ABLATION_NAMES
 
 
 def test_with_eval_stores_each_scored_episode_whole():

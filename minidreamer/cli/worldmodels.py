@@ -20,12 +20,16 @@ import datetime
 import json
 import os
 import platform
+import time
 
 import torch
 
+from minidreamer import presets
 from minidreamer.checkpoint import read_file
+from minidreamer.cli.studies import write_table
 from minidreamer.worldmodels import pipeline as W
 from minidreamer.worldmodels.files import load_shipped, ship
+from minidreamer.worldmodels.iterative import iterate
 
 
 def hardware() -> str:
@@ -82,9 +86,6 @@ def from_args(args) -> tuple[list[dict], str, str]:
 
     Introduced in: notebooks/01_world_models.ipynb
     """
-    from minidreamer import presets
-    from minidreamer.worldmodels.iterative import iterate
-
     preset = presets.load_preset(args.preset)
     run = preset.worldmodels
     if args.eval_episodes is not None:
@@ -136,3 +137,13 @@ def from_args(args) -> tuple[list[dict], str, str]:
                 f"{f' --eval-episodes {args.eval_episodes}' if args.eval_episodes else ''}"
                 f"{f' --ship {args.ship}' if args.ship else ''}")
     return rows, command, table
+
+
+def command(args) -> dict:
+    """``python -m minidreamer worldmodels``: ``from_args``, then its table.
+
+    Introduced in: notebooks/01_world_models.ipynb
+    """
+    start = time.time()
+    rows, command, table = from_args(args)
+    return write_table(table, rows, command, start)

@@ -36,6 +36,11 @@ from minidreamer.blocks.distributions import twohot_loss, twohot_mean
 from minidreamer.blocks.nn import MLP, one_hot_features
 
 
+# [DV3]'s constants, used as they are: the uniform mix of discrete actions, the slow critic's
+# EMA decay, and the std range of continuous actions (the v1-era official code's)
+UNIMIX, SLOW_CRITIC_DECAY, MIN_STD, MAX_STD = 0.01, 0.98, 0.1, 1.0
+
+
 @dataclasses.dataclass(frozen=True)
 class ActorCriticConfig:
     """Hyperparameters of the actor and the critic ([DV3] v1's values in the comments).
@@ -50,18 +55,14 @@ class ActorCriticConfig:
     discount: float = 1 - 1 / 333  # gamma; [DV3] 0.997
     lambda_: float = 0.95  # lambda of the returns; [DV3] 0.95
     entropy: float = 3e-3  # eta, entropy bonus; [DV3] 3e-4, at which Catch's actor collapses early
-    unimix: float = 0.01  # uniform mix of discrete actions; [DV3] 0.01
     units: int = 512  # MLP width; [DV3] 512 (S)
     layers: int = 2  # MLP hidden layers; [DV3] 2 (S)
     num_bins: int = 255  # critic two-hot bins; [DV3] 255
-    slow_critic_decay: float = 0.98  # EMA of the slow critic; [DV3] 0.98
     slow_critic_reg: float = 1.0  # weight of the pull towards the slow critic; [DV3] 1
     return_decay: float = 0.99  # EMA of the return percentile range; [DV3] 0.99
     actor_lr: float = 3e-4  # [DV3] 3e-5: with the small presets' few updates, 10x faster
     critic_lr: float = 3e-4  # [DV3] 3e-5
     grad_clip: float = 100.0  # global norm; [DV3] 100
-    min_std: float = 0.1  # continuous actions: std range of the Normal
-    max_std: float = 1.0
 
     def __post_init__(self):
         if self.imag_horizon < 1:
@@ -142,10 +143,9 @@ class Actor(nn.Module):
     def dist(self, out: torch.Tensor):
         """The action distribution from the network's outputs ``(..., A)`` or ``(..., 2A)``."""
         if self.discrete:
-            return OneHotCategorical(out, unimix=self.config.unimix)
+            return OneHotCategorical(out, unimix=UNIMIX)
         mean, std = out.float().chunk(2, -1)  # NOTE(precision): the Normal in float32
-        c = self.config
-        std = (c.max_std - c.min_std) * torch.sigmoid(std + 2.0) + c.min_std
+        std = (MAX_STD - MIN_STD) * torch.sigmoid(std + 2.0) + MIN_STD
         return BoundedNormal(torch.tanh(mean), std)
 
 
@@ -182,9 +182,9 @@ class Critic(nn.Module):
         return loss + self.config.slow_critic_reg * reg
 
     @torch.no_grad()
-    def update_slow(self):
+    def update_slow(self, decay: float = SLOW_CRITIC_DECAY):
         """slow <- decay * slow + (1 - decay) * critic, after every critic step [DV3]."""
-        d = self.config.slow_critic_decay
+        d = decay
         for slow, fast in zip(self.slow.parameters(), self.net.parameters()):
             slow.mul_(d).add_((1 - d) * fast)
 

@@ -211,8 +211,10 @@ BEFORE_FIELD = {"world_model": {"pixel_offset": 0.5, "decoder_zero_init": False,
                 "transformer": {"gated": True, "warmup": 0}}
 # Fields the library no longer has, with the one value each still means what the code does; a
 # checkpoint made with another value is refused by name (docs/studies/removed_options.md).
-REMOVED_FIELD = {"world_model": {"terminal_weight": 1.0}, "actor_critic": {"replay_value": 0.0},
-                 "transformer": {"gate_bias": 2.0, "lr": None}}
+REMOVED_FIELD = {"world_model": {"terminal_weight": 1.0},
+                 "actor_critic": {"replay_value": 0.0, "unimix": 0.01, "slow_critic_decay": 0.98,
+                                  "min_std": 0.1, "max_std": 1.0},
+                 "transformer": {"gate_bias": 2.0, "lr": None, "unimix": 0.01}}
 
 
 def saved_config(data: dict) -> tuple[dict, list[str]]:

@@ -63,6 +63,7 @@ from minidreamer.blocks.nn import MLP
 from minidreamer.transformer.gates import GatedLayer, distance_bucket
 
 BLACKOUT = ("raw", "prior", "mask")
+UNIMIX = 0.01  # the uniform mix of every latent categorical, as the RSSM's; [DV3] 0.01
 GATE_BIAS = 2.0  # b_g of GTrXL's GRU-type gates, when gated: [GTrXL] 2, near identity at start
 
 
@@ -93,7 +94,6 @@ class TransformerConfig:
     stoch_vars: int = 32  # S, as in RSSMConfig; [DV3] 32
     stoch_classes: int = 32  # V; [DV3] 32
     hidden: int = 512  # units of the prior and posterior MLPs; [DV3] 512 (S)
-    unimix: float = 0.01  # [DV3] 0.01
     blackout: str = "raw"  # "raw" | "prior" | "mask", see above
 
     def __post_init__(self):
@@ -111,9 +111,8 @@ class TransformerConfig:
         if not 2 <= self.stoch_classes <= 1024:
             raise ValueError(f"TransformerConfig.stoch_classes must be in 2..1024, got "
                              f"{self.stoch_classes!r}")
-        if not (0.0 <= self.dropout < 1.0 and 0.0 <= self.unimix < 1.0):
-            raise ValueError(f"TransformerConfig: dropout and unimix must be in [0, 1), got "
-                             f"{self.dropout!r}, {self.unimix!r}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"TransformerConfig.dropout must be in [0, 1), got {self.dropout!r}")
         if not isinstance(self.warmup, int) or self.warmup < 0:
             raise ValueError(f"TransformerConfig.warmup must be an int >= 0, got {self.warmup!r}")
         if self.blackout not in BLACKOUT:
@@ -195,7 +194,7 @@ class TransformerDynamics(nn.Module):
 
     def _dist(self, flat_logits: torch.Tensor) -> OneHotCategorical:
         logits = flat_logits.unflatten(-1, (self.config.stoch_vars, self.config.stoch_classes))
-        return OneHotCategorical(logits, unimix=self.config.unimix)  # (..., S*V) -> (..., S, V)
+        return OneHotCategorical(logits, unimix=UNIMIX)  # (..., S*V) -> (..., S, V)
 
     def _observed(self, observed, like: torch.Tensor) -> torch.Tensor:
         """The ``observed`` flags as bools; all True if absent or for the "raw" strategy."""
