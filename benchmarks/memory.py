@@ -1,4 +1,4 @@
-"""Does the transformer core remember? Probes of issue #22 on occluded Catch, one row per seed.
+"""Does the transformer core remember? Probes on occluded Catch, one row per seed.
 
     python benchmarks/memory.py model --updates 500 --seeds 0 1 2 [--set transformer.gated=0 ...]
     python benchmarks/memory.py agent --steps 10000 --seeds 0 1 2 [--set ...] [--runs DIR]

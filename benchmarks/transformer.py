@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from minidreamer import machine, presets
-from minidreamer.blocks.distributions import OneHotCategorical
+from minidreamer.blocks.categorical import OneHotCategorical
 from minidreamer.dreamer.rssm import RSSMConfig
 from minidreamer.dreamer.world_model import WorldModel, batch_to_torch, world_model_loss
 from minidreamer.transformer.core import TransformerConfig, TransformerDynamics

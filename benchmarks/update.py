@@ -6,9 +6,8 @@ Sizes, each measured in both precisions in one run on this machine (bf16 only wh
 GPU runs it; the column says what ``machine.precision("auto")`` picks here):
 
 * the `small` preset's Catch agent on 32x32 frames, batch 16x16;
-* the sizes at which a widely used PyTorch port of DreamerV3 was timed on these 2-core machines
-  (batch 16x64, 32x32 latents, 256 units, CNN depth 16, horizon 15): 3.0-3.5 s per update at
-  32x32 images and 4.0-5.0 s at 64x64 (figures from the issue tracker, not rerun here).
+* the sizes of a widely used PyTorch port of DreamerV3 (batch 16x64, 32x32 latents, 256 units,
+  CNN depth 16, horizon 15), for a comparison at equal sizes.
 
 With ``--compile`` each precision gets a second column with the actor-critic's losses through
 ``torch.compile`` (``Dreamer(compile=True)``), and the seconds its first update took (the compile,

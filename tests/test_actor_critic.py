@@ -2,8 +2,9 @@ import pytest
 import torch
 
 from minidreamer.blocks.distributions import BoundedNormal
-from minidreamer.dreamer.actor_critic import (MAX_STD, MIN_STD, UNIMIX, Actor, ActorCriticConfig,
-                                              Critic, ReturnNorm, lambda_return)
+from minidreamer.dreamer.actor_critic import (Actor, ActorCriticConfig, Critic, MAX_STD, MIN_STD,
+                                              UNIMIX)
+from minidreamer.dreamer.returns import ReturnNorm, lambda_return
 
 
 def test_lambda_return_by_hand():
@@ -61,7 +62,7 @@ def test_actor_distributions():
 def test_entropy_bonus_sign():
     # Gradient descent on -eta * H must raise the entropy of a peaked policy.
     logits = torch.tensor([[4.0, 0.0, 0.0]], requires_grad=True)
-    from minidreamer.blocks.distributions import OneHotCategorical
+    from minidreamer.blocks.categorical import OneHotCategorical
     (-3e-4 * OneHotCategorical(logits).entropy().sum()).backward()
     assert logits.grad[0, 0] > 0  # descending lowers the dominant logit: flatter, more entropy
 

@@ -1,4 +1,4 @@
-"""Your own env (#20): any gymnasium id through make_env, train_agent, the CLI and eval; every
+"""Your own env: any gymnasium id through make_env, train_agent, the CLI and eval; every
 refusal names what to wrap the env in."""
 
 import json
@@ -195,7 +195,7 @@ def test_a_checkpoint_of_another_envs_spaces_is_refused_by_name(user_module, tmp
 
 
 def test_one_default_agent_for_every_env_but_atari():
-    """#20: one set of hyperparameters; the entries of small set budgets only (ALE keeps the
+    """One set of hyperparameters; the entries of small set budgets only (ALE keeps the
     config its shipped checkpoints were trained with)."""
     for name in ("tiny", "small"):
         p = presets.load_preset(name)

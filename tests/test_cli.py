@@ -102,7 +102,7 @@ def test_blackouts_command_trains_each_strategy_and_writes_its_table(tmp_path, c
 
 def test_precision_flag_sets_every_loop_and_refuses_a_bad_name(monkeypatch, capsys):
     from minidreamer import machine
-    from minidreamer.cli.main import main, run
+    from minidreamer.cli.main import main
     monkeypatch.delenv(machine.PRECISION_VAR, raising=False)
     with pytest.raises(ValueError, match=r"'half' \(--precision\) is not one of float32"):
         main(["train", "--env", "minidreamer/Catch-v0", "--out", "x", "--precision", "half"])
@@ -115,7 +115,7 @@ def test_precision_flag_sets_every_loop_and_refuses_a_bad_name(monkeypatch, caps
 
 def test_compile_flag_turns_the_compiled_losses_on(monkeypatch):
     from minidreamer import machine
-    from minidreamer.cli.main import main, run
+    from minidreamer.cli.main import main
     monkeypatch.setenv(machine.COMPILE_VAR, "0")  # monkeypatch restores it afterwards
     with pytest.raises(ValueError, match="nope/Env-v0"):  # the flag is applied before the env
         main(["train", "--env", "nope/Env-v0", "--out", "x", "--compile"])

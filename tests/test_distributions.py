@@ -5,10 +5,10 @@ import torch
 import torch.nn.functional as F
 from torch.distributions import Categorical, kl_divergence
 
-from minidreamer.blocks.distributions import (OneHotCategorical, categorical_kl, free_bits,
-                                              kl_balance, sample_straight_through, symexp, symlog,
-                                              twohot_bins, twohot_decode, twohot_encode,
-                                              twohot_loss, twohot_mean, unimix_logits)
+from minidreamer.blocks.categorical import (OneHotCategorical, categorical_kl, free_bits,
+                                            kl_balance, sample_straight_through, unimix_logits)
+from minidreamer.blocks.distributions import (symexp, symlog, twohot_bins, twohot_decode,
+                                              twohot_encode, twohot_loss, twohot_mean)
 
 # ---------------------------------------------------------------- symlog
 
@@ -325,7 +325,7 @@ def test_free_bits_silence_gradients_below_one_nat():
 
 
 def test_sampling_with_given_probs_and_without_autograd_draws_the_same_one_hots():
-    from minidreamer.blocks.distributions import sample_straight_through
+    from minidreamer.blocks.categorical import sample_straight_through
     logits = torch.randn(64, 8, 5, requires_grad=True)
     torch.manual_seed(3)
     plain = sample_straight_through(logits)

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from minidreamer import machine
-from minidreamer.blocks.distributions import OneHotCategorical
+from minidreamer.blocks.categorical import OneHotCategorical
 from minidreamer.dreamer.agent import Dreamer, load_checkpoint, save_checkpoint
 from minidreamer.dreamer.world_model import batch_to_torch, world_model_loss
 from minidreamer.envs.make import make_env

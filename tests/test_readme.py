@@ -16,7 +16,7 @@ def test_readme_example_runs(capsys):
 
 
 def test_make_lab_passes_allow_root_only_as_root():
-    """jupyter refuses to start as root (a container) without --allow-root (#20)."""
+    """jupyter refuses to start as root (a container) without --allow-root."""
     import os
     import pathlib
     import subprocess

@@ -1,4 +1,4 @@
-"""#22: the transformer core recalls a token k steps back exactly when its memory reaches it.
+"""The transformer core recalls a token k steps back exactly when its memory reaches it.
 
 The task: a symbol (one of V = 4) enters as the action of step 0, then k steps of nothing; from
 the last step's h a linear head must name the symbol. One layer, so nothing but attention can carry

@@ -92,7 +92,7 @@ def test_observe_equals_obs_step_run_over_the_sequence(monkeypatch):
     """observe computes the prior after its loop (it reads h alone): the same posteriors, prior
     logits and h as obs_step step by step. Sampling is made deterministic (the mode) so that the
     two orders of random draws cannot differ; gradients are compared too."""
-    from minidreamer.blocks.distributions import OneHotCategorical
+    from minidreamer.blocks.categorical import OneHotCategorical
     monkeypatch.setattr(OneHotCategorical, "sample", OneHotCategorical.mode)
     rssm = make()
     embed = torch.randn(B, T, E, requires_grad=True)

@@ -7,7 +7,7 @@ import torch.nn.functional as F
 from gymnasium import spaces
 
 from minidreamer import presets
-from minidreamer.blocks.distributions import OneHotCategorical
+from minidreamer.blocks.categorical import OneHotCategorical
 from minidreamer.dreamer.agent import Dreamer, load_checkpoint, save_checkpoint
 from minidreamer.dreamer.world_model import WorldModel, WorldModelConfig, world_model_loss
 from minidreamer.transformer.core import TransformerConfig, TransformerDynamics

@@ -8,8 +8,9 @@ from gymnasium import spaces
 
 from minidreamer.dreamer.planner import CEMPlanner, PlannerConfig
 from minidreamer.dreamer.rssm import RSSMConfig
-from minidreamer.dreamer.world_model import (WorldModel, WorldModelConfig, open_loop,
-                                             to_observation, world_model_loss)
+from minidreamer.dreamer.imagine import open_loop
+from minidreamer.dreamer.world_model import (WorldModel, WorldModelConfig, to_observation,
+                                             world_model_loss)
 
 TINY_WM = WorldModelConfig(cnn_depth=4, mlp_units=32, mlp_layers=1, num_bins=31, lr=1e-3)
 TINY_RSSM = RSSMConfig(deter_size=32, stoch_vars=4, stoch_classes=4, hidden=32)

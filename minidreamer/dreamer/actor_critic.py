@@ -1,7 +1,8 @@
 """DreamerV3's actor-critic, learned purely inside the world model's imagination.
 
 From each replayed posterior state the world model dreams ``H`` steps under the actor. The dream's
-predicted rewards and continue flags give **lambda-returns**, bootstrapped with the critic:
+predicted rewards and continue flags give **lambda-returns** (``returns.py``), bootstrapped
+with the critic:
 
     R_t = r_{t+1} + gamma c_{t+1} ((1 - lambda) v(s_{t+1}) + lambda R_{t+1}),   R_H = v(s_H)
 
@@ -31,9 +32,11 @@ import torch
 from torch import nn
 
 from minidreamer import machine
-from minidreamer.blocks.distributions import BoundedNormal, OneHotCategorical, symlog, twohot_bins
-from minidreamer.blocks.distributions import twohot_loss, twohot_mean
+from minidreamer.blocks.categorical import OneHotCategorical
+from minidreamer.blocks.distributions import (BoundedNormal, symlog, twohot_bins, twohot_loss,
+                                              twohot_mean)
 from minidreamer.blocks.nn import MLP, one_hot_features
+from minidreamer.dreamer.returns import ReturnNorm, lambda_return
 
 
 # [DV3]'s constants, used as they are: the uniform mix of discrete actions, the slow critic's
@@ -70,58 +73,6 @@ class ActorCriticConfig:
         if not (0 < self.discount <= 1 and 0 <= self.lambda_ <= 1):
             raise ValueError(f"need 0 < discount <= 1 and 0 <= lambda_ <= 1, got "
                              f"{self.discount}, {self.lambda_}")
-
-
-def lambda_return(reward: torch.Tensor, cont: torch.Tensor, value: torch.Tensor,
-                  discount: float, lambda_: float) -> torch.Tensor:
-    """Bootstrapped lambda-returns of an imagined trajectory, computed backwards.
-
-    ``reward[:, t]`` and ``cont[:, t]`` belong to the state reached after step t (s_{t+1});
-    ``value[:, t]`` is v(s_t) for t = 0..H.
-
-    Shapes: reward, cont ``(N, H)``; value ``(N, H+1)`` -> returns ``(N, H)`` for s_0..s_{H-1}.
-
-    Introduced in: notebooks/03_dreamer.ipynb
-    """
-    H = reward.shape[1]
-    if value.shape[1] != H + 1:
-        raise ValueError(f"value needs H+1 = {H + 1} steps, got {value.shape[1]}")
-    returns, next_ret = [], value[:, -1]
-    for t in reversed(range(H)):
-        # [DV3] R_t = r_{t+1} + gamma c_{t+1} ((1 - lambda) v_{t+1} + lambda R_{t+1})
-        next_ret = reward[:, t] + discount * cont[:, t] * (
-            (1 - lambda_) * value[:, t + 1] + lambda_ * next_ret)
-        returns.append(next_ret)
-    return torch.stack(returns[::-1], 1)
-
-
-class ReturnNorm(nn.Module):
-    """The scale S = EMA of (Per(R, 95) - Per(R, 5)), used as max(1, S) [DV3].
-
-    Percentiles rather than a standard deviation: a few huge returns (a rare jackpot) stretch a
-    standard deviation but barely move the 95th percentile; the floor at 1 stops the normaliser
-    from amplifying the noise of returns that are all near zero.
-
-    Introduced in: notebooks/03_dreamer.ipynb
-    """
-
-    def __init__(self, decay: float = 0.99, low: float = 0.05, high: float = 0.95):
-        super().__init__()
-        self.decay, self.low, self.high = decay, low, high
-        self.register_buffer("range", torch.zeros(()))
-
-    @torch.no_grad()
-    def update(self, returns: torch.Tensor) -> torch.Tensor:
-        """Fold a batch of returns into the EMA; the current max(1, S)."""
-        flat = returns.detach().flatten().float()
-        # both percentiles from one sort (two quantile calls sort twice)
-        low, high = torch.quantile(flat, flat.new_tensor([self.low, self.high]))
-        span = high - low
-        self.range.mul_(self.decay).add_((1 - self.decay) * span)
-        return self.scale()
-
-    def scale(self) -> torch.Tensor:
-        return self.range.clamp(min=1.0)
 
 
 class Actor(nn.Module):

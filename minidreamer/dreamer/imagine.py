@@ -1,5 +1,7 @@
-"""One dream beside reality: the agent imagines from a real first frame, the env replays the
-dreamed actions, and the two are drawn side by side with the dream's reward, value and continue.
+"""Dreams beside reality. ``open_loop``: the world model filters a few real frames, then predicts
+the rest from the actions alone (notebook 02's test of a world model). ``dream_vs_real``: the
+agent imagines from a real first frame, the env replays the dreamed actions, and the two are drawn
+side by side with the dream's reward, value and continue.
 
 Works for any env of ``make_env``: frames are drawn as strips (``viz.frame_strip``), vector
 observations as one line per coordinate, imagined (solid) against real (dashed).
@@ -14,7 +16,7 @@ import numpy as np
 import torch
 
 from minidreamer import viz
-from minidreamer.dreamer.world_model import to_observation
+from minidreamer.dreamer.world_model import WorldModel, to_observation
 from minidreamer.envs.make import make_env
 
 
@@ -75,3 +77,28 @@ def draw_dream(dream: dict[str, np.ndarray], title: str, scale: float = 0.7):
     ax.legend(fontsize=7, ncol=3)
     ax.set_title(title, fontsize=9)
     return fig, fig2
+
+
+@torch.no_grad()
+def open_loop(model: WorldModel, obs, action, is_first, context: int, sample: bool = False):
+    """Filter the first ``context`` frames, then imagine the rest with the real actions only.
+
+    This is the test of a world model: after ``context`` steps it sees no more frames, only the
+    actions, and must predict the frames from its prior alone. ``sample=False`` follows the
+    prior's mode (the most likely future); ``True`` draws one.
+
+    Shapes: obs ``(B, T, *obs_shape)``, action ``(B, T, A)``, is_first ``(B, T)`` ->
+    ``(frames, prior_states)`` with frames ``(B, T - context, *obs_shape)`` in the encoder's units.
+
+    Introduced in: notebooks/02_rssm.ipynb
+    """
+    if not 1 <= context < obs.shape[1]:
+        raise ValueError(f"context must be in 1..{obs.shape[1] - 1}, got {context}")
+    embed = model.encoder(model.preprocess(obs[:, :context]))  # (B, C, E)
+    post, _ = model.dynamics.observe(embed, action[:, :context], is_first[:, :context])
+    state, states = post.map(lambda x: x[:, -1]), []
+    for t in range(context, obs.shape[1]):
+        state = model.dynamics.img_step(state, action[:, t - 1], sample=sample)
+        states.append(state)
+    states = type(state).stack(states)  # (B, T - context, ...)
+    return model.decode(states.features()), states

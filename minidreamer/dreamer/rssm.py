@@ -35,7 +35,7 @@ import dataclasses
 import torch
 from torch import nn
 
-from minidreamer.blocks.distributions import OneHotCategorical
+from minidreamer.blocks.categorical import OneHotCategorical
 
 
 @dataclasses.dataclass(frozen=True)

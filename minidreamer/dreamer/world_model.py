@@ -35,8 +35,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from minidreamer.blocks.distributions import (kl_balance, symexp, symlog, twohot_bins, twohot_loss,
-                                              twohot_mean)
+from minidreamer.blocks.categorical import kl_balance
+from minidreamer.blocks.distributions import symexp, symlog, twohot_bins, twohot_loss, twohot_mean
 from minidreamer.blocks.nn import MLP, ConvDecoder, ConvEncoder
 from minidreamer.dreamer.rssm import RSSM, RSSMConfig
 from minidreamer.transformer.core import TransformerConfig, TransformerDynamics
@@ -275,31 +275,6 @@ def weighted_mean(values: torch.Tensor, weights: torch.Tensor | None) -> torch.T
     if weights is None:
         return values.mean()
     return (values * weights).sum() / weights.sum().clamp(min=1.0)
-
-
-@torch.no_grad()
-def open_loop(model: WorldModel, obs, action, is_first, context: int, sample: bool = False):
-    """Filter the first ``context`` frames, then imagine the rest with the real actions only.
-
-    This is the test of a world model: after ``context`` steps it sees no more frames, only the
-    actions, and must predict the frames from its prior alone. ``sample=False`` follows the
-    prior's mode (the most likely future); ``True`` draws one.
-
-    Shapes: obs ``(B, T, *obs_shape)``, action ``(B, T, A)``, is_first ``(B, T)`` ->
-    ``(frames, prior_states)`` with frames ``(B, T - context, *obs_shape)`` in the encoder's units.
-
-    Introduced in: notebooks/02_rssm.ipynb
-    """
-    if not 1 <= context < obs.shape[1]:
-        raise ValueError(f"context must be in 1..{obs.shape[1] - 1}, got {context}")
-    embed = model.encoder(model.preprocess(obs[:, :context]))  # (B, C, E)
-    post, _ = model.dynamics.observe(embed, action[:, :context], is_first[:, :context])
-    state, states = post.map(lambda x: x[:, -1]), []
-    for t in range(context, obs.shape[1]):
-        state = model.dynamics.img_step(state, action[:, t - 1], sample=sample)
-        states.append(state)
-    states = type(state).stack(states)  # (B, T - context, ...)
-    return model.decode(states.features()), states
 
 
 def to_observation(model: WorldModel, x: torch.Tensor) -> torch.Tensor:

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from minidreamer.dreamer.agent import PARTS, AgentConfig, Dreamer, load_checkpoint
-from minidreamer.dreamer.world_model import open_loop
+from minidreamer.dreamer.imagine import open_loop
 from minidreamer.envs.make import make_env
 from minidreamer.presets import TransformerRun
 from minidreamer.training.evaluate import evaluate

@@ -1,6 +1,6 @@
 """The World Models pipeline, stage by stage, each stage resumable [WM Sec. 4].
 
-    1. collect   random rollouts of the real game               -> rollouts/chunk_*.npz
+    1. collect   random rollouts of the real game (rollouts.py) -> rollouts/chunk_*.npz
     2. train V   the VAE on every recorded frame                -> vae.pt
     3. encode    every frame to (mu, log sigma^2)               -> latents.npz
     4. train M   the MDN-RNN on the latent sequences            -> mdnrnn.pt
@@ -26,22 +26,20 @@ Introduced in: notebooks/01_world_models.ipynb
 from __future__ import annotations
 
 import dataclasses
-import glob
 import os
 import time
 
-import gymnasium
 import numpy as np
 import torch
 
-from minidreamer.envs.make import make_env
-from minidreamer.worldmodels.controller import ControllerConfig, evolve, input_size, to_discrete
+from minidreamer.worldmodels.controller import ControllerConfig, evolve, input_size
 from minidreamer.worldmodels.dream import dream_returns, one_hot, play_real
 from minidreamer.worldmodels.files import checked_checkpoint, fit
 from minidreamer.worldmodels.mdnrnn import MDNRNN, MDNRNNConfig, mdnrnn_loss
+# stage 1, here too so that every stage is pipeline.<name> (notebook 01 calls them so)
+from minidreamer.worldmodels.rollouts import (CHUNK, collect, load_rollouts,  # noqa: F401
+                                             make_game, random_episode, save_chunk, save_npz)
 from minidreamer.worldmodels.vae import VAE, VAEConfig, sample_latent, vae_loss
-
-CHUNK = 50  # episodes per rollout file: an interrupt loses at most one chunk
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,97 +74,6 @@ class WorldModelsRun:
             raise ValueError(f"WorldModelsRun.explore must be in [0, 1], got {self.explore!r}")
         if not self.vae_epochs > 0:
             raise ValueError(f"WorldModelsRun.vae_epochs must be > 0, got {self.vae_epochs!r}")
-
-
-def _save(path: str, **arrays):
-    tmp = f"{path}.tmp.npz"  # np.savez adds .npz to names without it
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
-
-
-def make_game(run: WorldModelsRun) -> gymnasium.Env:
-    """The real game: 64x64 colour frames, one tic a step, capped at ``max_steps``.
-
-    Introduced in: notebooks/01_world_models.ipynb
-    """
-    return gymnasium.wrappers.TimeLimit(make_env(run.env_id, size=64, grey=False),
-                                        run.max_steps)
-
-
-def random_episode(env: gymnasium.Env, rng: np.random.Generator, seed: int) -> dict:
-    """One episode of the paper's data policy: a uniform a in [-1, 1] held for 1-10 steps.
-
-    Shapes: ``obs (T, 3, 64, 64)`` uint8; ``action (T,)`` action index; ``done (T,)`` bool,
-    True where that action ended the episode by a death.
-
-    Introduced in: notebooks/01_world_models.ipynb
-    """
-    obs, _ = env.reset(seed=seed)
-    frames, actions, dones = [], [], []
-    done, t, repeat = False, 0, 1
-    while not done:
-        if t % repeat == 0:  # [WM code extract.py] a fresh random action every 1-10 steps
-            a = int(to_discrete(torch.tensor(rng.uniform(-1, 1))))
-            repeat = int(rng.integers(1, 11))
-        frames.append(obs)
-        obs, _, terminated, truncated, _ = env.step(a)
-        actions.append(a)
-        dones.append(terminated)
-        done, t = terminated or truncated, t + 1
-    return {"obs": np.stack(frames), "action": np.array(actions, np.int8),
-            "done": np.array(dones)}
-
-
-def save_chunk(path: str, episodes: list[dict]):
-    """Episodes (dicts of ``obs``, ``action``, ``done``) as one rollout file, written atomically.
-
-    Introduced in: notebooks/01_world_models.ipynb
-    """
-    _save(path, **{key: np.concatenate([e[key] for e in episodes]) for key in episodes[0]},
-          lengths=np.array([len(e["action"]) for e in episodes]))
-
-
-def collect(run: WorldModelsRun, out: str, seed: int = 0, progress: bool = True):
-    """Stage 1: ``run.episodes`` random episodes in chunk files; existing chunks are kept.
-
-    Introduced in: notebooks/01_world_models.ipynb
-    """
-    from tqdm.auto import tqdm
-
-    os.makedirs(os.path.join(out, "rollouts"), exist_ok=True)
-    env, chunks = make_game(run), (run.episodes + CHUNK - 1) // CHUNK
-    have = len(glob.glob(os.path.join(out, "rollouts", "chunk_*.npz")))
-    with tqdm(total=run.episodes, initial=min(have * CHUNK, run.episodes), disable=not progress,
-              desc="random rollouts") as bar:
-        for k in range(have, chunks):
-            rng = np.random.default_rng([seed, k])
-            n = min(CHUNK, run.episodes - k * CHUNK)
-            eps = []
-            for i in range(n):
-                eps.append(random_episode(env, rng, seed * 1_000_003 + k * CHUNK + i))
-                bar.update()
-            save_chunk(os.path.join(out, "rollouts", f"chunk_{k:04d}.npz"), eps)
-    env.close()
-
-
-def load_rollouts(out: str, keys: tuple[str, ...] = ("obs", "action", "done")) -> dict:
-    """All recorded chunks, concatenated; ``starts`` indexes each episode's first step.
-
-    ``keys`` picks what to load (``lengths`` always comes): M's training needs no frames.
-
-    Introduced in: notebooks/01_world_models.ipynb
-    """
-    files = sorted(glob.glob(os.path.join(out, "rollouts", "chunk_*.npz")))
-    if not files:
-        raise FileNotFoundError(f"no rollouts in {os.path.join(out, 'rollouts')!r}: run the "
-                                "collect stage first (python -m minidreamer worldmodels ...)")
-    parts = []
-    for f in files:
-        with np.load(f) as chunk:
-            parts.append({k: chunk[k] for k in (*keys, "lengths")})
-    data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    data["starts"] = np.concatenate([[0], np.cumsum(data["lengths"])[:-1]])
-    return data
 
 
 def train_vae(run: WorldModelsRun, out: str, data: dict, seed: int = 0,
@@ -207,7 +114,7 @@ def encode(model: VAE, data: dict, out: str, batch: int = 1000) -> dict:
         mus.append(mu.numpy())
         logvars.append(logvar.numpy())
     latents = {"mu": np.concatenate(mus), "logvar": np.concatenate(logvars)}
-    _save(path, **latents)
+    save_npz(path, **latents)
     return latents
 
 
@@ -322,7 +229,7 @@ def evolve_and_score(run: WorldModelsRun, out: str, vae: VAE, rnn: MDNRNN,
     result = {"params": ev.params, "dream": dream, "real": real,
               "history": np.array([[h[k] for k in keys] for h in ev.history]),
               "evolve_s": ev.seconds, "real_s": time.time() - t1}
-    _save(path, **result)
+    save_npz(path, **result)
     os.remove(generations)
     return result
 
