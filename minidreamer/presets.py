@@ -227,11 +227,12 @@ def small() -> Preset:
             catch, size=64, steps=100_000, prefill=5000, eval_every=10_000, eval_episodes=3,
             replay_capacity=100_000, checkpoint_every=10_000))}
     # World Models: 4% of [WM]'s rollouts, V at half width for 2 epochs, M at half the units,
-    # CMA-ES at half the population, then one round of the iterative procedure [WM Sec. 5]
+    # CMA-ES at half the population for 10 generations (notebook 01's controllers are near the
+    # dream's cap of 2100 tics by then), then one round of the iterative procedure [WM Sec. 5]
     worldmodels = WorldModelsRun(
         VAEConfig(z_size=32, depth=16, lr=1e-3), MDNRNNConfig(hidden=256, batch_size=16,
                                                               seq_len=500),
-        ControllerConfig(popsize=32, dreams=16, generations=20, temperature=1.15),
+        ControllerConfig(popsize=32, dreams=16, generations=10, temperature=1.15),
         episodes=400, vae_epochs=2.0, rnn_steps=600, rounds=1, round_episodes=400)
     memory = dataclasses.replace(catch, steps=10_000, prefill=500, eval_every=1000,
                                  eval_episodes=10)
