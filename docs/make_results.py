@@ -43,6 +43,9 @@ DESCRIPTIONS = {
     "prior_heads_probes_small": "The reward and continue heads also trained on the prior's "
     "features (`world_model.prior_heads=1`) on the memory task: the world model alone and the "
     "whole agent, both cores.",
+    "suite_baselines_small": "Stable-Baselines3's model-free agents (DQN, SAC, or a recurrent "
+    "PPO for the memory task; rl-baselines3-zoo's settings) on the suite's envs at the suite's "
+    "env steps and seeds, 100 sampled and 100 greedy episodes a row.",
     "suite_prior_heads0_small": "The suite of the default agent before `prior_heads = 1` became "
     "its default: six envs, three to five seeds.",
     "suite_small": "The suite of the default agent: six envs it was not tuned for, three to five "
@@ -143,19 +146,23 @@ def suite_summary(root: pathlib.Path = ROOT) -> str:
     seed's sampled mean and the mean over seeds, side by side at the same env steps."""
     ours = [r for r in read(root / "data" / "suite_small.csv")
             if (r.get("settings") or "default") == "default"]
-    base = read(root / "data" / "suite_baselines_small.csv")
+    rows = read(root / "data" / "suite_baselines_small.csv")
+    base = [r for r in rows if r["algo"] != "random"]
+    randoms = [r for r in rows if r["algo"] == "random"]
     out = ["## suite_summary", "", "The default agent beside what a user would pick instead: a "
            "Stable-Baselines3 agent with rl-baselines3-zoo's settings, at the same env steps "
-           "(`python -m minidreamer baselines`). Each seed's mean return over the row's sampled "
-           "episodes, then the mean over seeds; the rows are in [suite_small](#suite_small)"
+           "(`python -m minidreamer baselines`), and random play (`--random`). Each seed's mean "
+           "return over the row's sampled episodes, then the mean over seeds; the rows are in "
+           "[suite_small](#suite_small)"
            + (" and [suite_baselines_small](#suite_baselines_small)." if base else
               ". No baseline has been run yet (`python -m minidreamer baselines --preset small "
               "--table data/suite_baselines_small.csv`)."),
            "", "| env | env steps | ours, per seed | ours, mean | baseline | baseline, per seed |"
-           " baseline, mean |", "|---|---|---|---|---|---|---|"]
+           " baseline, mean | random |", "|---|---|---|---|---|---|---|---|"]
     for env in dict.fromkeys([r["env"] for r in ours] + [r["env"] for r in base]):
         cols = [f"`{env.split(':')[-1]}`"]
-        mine, theirs = ([r for r in rows if r["env"] == env] for rows in (ours, base))
+        mine, theirs, chance = ([r for r in rows if r["env"] == env]
+                                for rows in (ours, base, randoms))
         cols.append(" / ".join(dict.fromkeys(r["steps"] for r in mine + theirs)))
         for rows, named in ((mine, False), (theirs, True)):
             means = [float(r["return_mean"]) for r in rows]
@@ -163,6 +170,8 @@ def suite_summary(root: pathlib.Path = ROOT) -> str:
                 cols.append(" / ".join(dict.fromkeys(r["algo"] for r in rows)) or "—")
             cols += [" · ".join(short(m) for m in means) or "—",
                      short(sum(means) / len(means)) if means else "—"]
+        chance = [float(r["return_mean"]) for r in chance]
+        cols.append(short(sum(chance) / len(chance)) if chance else "—")
         out.append("| " + " | ".join(cols) + " |")
     return "\n".join(out) + "\n"
 

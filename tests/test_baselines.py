@@ -6,6 +6,7 @@ skipped without it, the rest run everywhere.
 
 import sys
 
+import numpy as np
 import pytest
 
 from minidreamer.cli.main import main
@@ -76,3 +77,23 @@ def test_baselines_command_writes_one_row_per_env_and_seed_and_keeps_them(tmp_pa
     assert all(int(r["steps"]) == 60 for r in rows)  # tiny: the "*" entry's 60 env steps
     first = open(table).read()
     assert main(argv) == 0 and open(table).read() == first  # nothing retrained
+    # random play's rows join the same table, beside (not over) the trained ones
+    assert main(argv[:-3] + ["--seeds", "0", "--random"]) == 0
+    rows = read_csv(table)
+    randoms = [r for r in rows if r["algo"] == "random"]
+    assert [(r["env"], r["seed"], r["steps"]) for r in randoms] == [
+        ("CartPole-v1", "0", "0"), (CUE, "0", "0")]
+    assert len(rows) == 6 and "--random" in randoms[0]["command"]
+    # CartPole: at least 8 steps of reward 1 an episode; CueRecall: +1 or -1 once an episode
+    assert float(randoms[0]["return_mean"]) >= 8
+    assert -1 <= float(randoms[1]["return_mean"]) <= 1 and randoms[1]["greedy_mean"] == ""
+
+
+def test_random_policy_samples_one_action_per_env_and_is_seeded():
+    import gymnasium
+
+    a = baselines.RandomPolicy(gymnasium.spaces.Discrete(5), seed=3)
+    b = baselines.RandomPolicy(gymnasium.spaces.Discrete(5), seed=3)
+    acts = [a.predict(np.zeros((2, 4)))[0] for _ in range(5)]
+    assert all(x.shape == (2,) for x in acts)
+    assert [b.predict(np.zeros((2, 4)))[0].tolist() for _ in range(5)] == [x.tolist() for x in acts]

@@ -82,11 +82,13 @@ def test_the_suite_summary_puts_each_seed_of_ours_beside_the_baselines(tmp_path)
         "A-v0,0,100,0.5,default" + end + "A-v0,1,100,0.75,default" + end
         + "A-v0,2,100,-9,other.x=1" + end + "B-v0,0,200,150.2,default" + end)
     text = make_results().suite_summary(tmp_path)
-    assert "| `A-v0` | 100 | 0.50 · 0.75 | 0.62 | — | — | — |" in text  # other settings left out
+    assert "| `A-v0` | 100 | 0.50 · 0.75 | 0.62 | — | — | — | — |" in text  # other settings out
     assert "No baseline has been run yet" in text
     (tmp_path / "data" / "suite_baselines_small.csv").write_text(
         "env,seed,steps,algo,return_mean,command,machine,date\n"
-        "A-v0,0,100,DQN,0.25" + end + "A-v0,1,100,DQN,0.0" + end)
+        "A-v0,0,100,DQN,0.25" + end + "A-v0,1,100,DQN,0.0" + end
+        + "A-v0,0,0,random,-0.5" + end + "A-v0,1,0,random,-0.25" + end)
     text = make_results().suite_summary(tmp_path)
-    assert "| `A-v0` | 100 | 0.50 · 0.75 | 0.62 | DQN | 0.25 · 0.00 | 0.12 |" in text
-    assert "| `B-v0` | 200 | 150 | 150 | — | — | — |" in text
+    # random play's rows: their own column (the mean over its seeds), not the baseline's
+    assert "| `A-v0` | 100 | 0.50 · 0.75 | 0.62 | DQN | 0.25 · 0.00 | 0.12 | -0.38 |" in text
+    assert "| `B-v0` | 200 | 150 | 150 | — | — | — | — |" in text

@@ -94,7 +94,19 @@ def evaluate_run(args) -> dict:
             "trained_steps": int(extra.get("step", 0))}
 
 
-COMMANDS = {"train": train, "eval": evaluate_run, "worldmodels": worldmodels.command,
+def diagnose_run(args) -> dict:
+    """``python -m minidreamer diagnose``: ``studies.diagnose``'s checks, printed, and returned.
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
+    from minidreamer.studies.diagnose import diagnose, report
+
+    result = diagnose(args.folder)
+    print(report(result))
+    return result
+
+
+COMMANDS = {"train": train, "eval": evaluate_run, "diagnose": diagnose_run, "worldmodels": worldmodels.command,
             "blackouts": studies.blackouts, "ablations": studies.ablations,
             "suite": studies.suite, "baselines": studies.baselines}
 

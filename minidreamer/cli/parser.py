@@ -73,6 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=10_000, help="seed of the first env's first "
                     "episode (default 10000, as every evaluation during training)")
     ev.add_argument("--device", default=None, help="cpu or cuda (default: cuda if present)")
+    dg = sub.add_parser("diagnose", help="why a run has not learned: the rewards its replay "
+                        "holds, the reward head's sign on them, the actor's entropy, the return "
+                        "scale")
+    dg.add_argument("folder", help="a run folder (of train --out, or one of suite's)")
     wm = sub.add_parser("worldmodels", help="World Models on VizDoom Take Cover: collect, "
                         "train V and M, evolve C in the dream at each temperature, score it")
     add_preset(wm)
@@ -144,4 +148,6 @@ def build_parser() -> argparse.ArgumentParser:
     ba.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="(default: 0 1 2)")
     ba.add_argument("--table", required=True, help="CSV of the results; rows already there are "
                     "kept")
+    ba.add_argument("--random", action="store_true", help="random play's rows instead (algo "
+                    "'random', the reference each row is read against)")
     return parser

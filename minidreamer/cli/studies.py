@@ -40,9 +40,11 @@ def baselines(args) -> dict:
     name = presets.load_preset(args.preset).name
     envs = args.envs or list(SUITE)
     command = (f"python -m minidreamer baselines --preset {name} --table {args.table} "
-               f"--envs {' '.join(envs)} --seeds {' '.join(map(str, args.seeds))}")
-    rows = run_baselines(envs, args.seeds, name, args.table, command)
-    return {"table": args.table, "rows": len(rows), "summary": summarise(rows)}
+               f"--envs {' '.join(envs)} --seeds {' '.join(map(str, args.seeds))}"
+               + (" --random" if args.random else ""))
+    rows = run_baselines(envs, args.seeds, name, args.table, command, args.random)
+    return {"table": args.table, "rows": len(rows),
+            "summary": summarise([r for r in rows if (r["algo"] == "random") == args.random])}
 
 
 def ablations(args) -> dict:

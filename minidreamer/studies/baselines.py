@@ -209,6 +209,35 @@ def score(model, env_id: str, episodes: int, greedy: bool, seed: int = 10_000) -
     return np.array(returns)
 
 
+class RandomPolicy:
+    """Uniform random actions, with ``predict`` as SB3's models have it (for ``score``)."""
+
+    def __init__(self, action_space: gymnasium.Space, seed: int):
+        self.action_space = action_space
+        self.action_space.seed(seed)
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        return np.stack([self.action_space.sample() for _ in range(len(obs))]), None
+
+
+def random_row(env_id: str, seed: int, episodes: int) -> dict:
+    """Random play's returns on ``env_id`` (the reference every row is read against), scored
+    as ``baseline_row`` scores a trained model; it has no mode, so no greedy columns.
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
+    probe = baseline_env(env_id)
+    space = probe.action_space
+    probe.close()
+    sampled = score(RandomPolicy(space, seed), env_id, episodes, greedy=False,
+                    seed=10_000 + 1000 * seed)
+    return {"env": env_id, "seed": seed, "steps": 0, "algo": "random",
+            "hyperparameters": "uniform actions", "train_minutes": 0.0,
+            "episodes": len(sampled), "return_mean": float(sampled.mean()),
+            "return_std": float(sampled.std()), "positive": float((sampled > 0).mean()),
+            "greedy_mean": "", "greedy_std": ""}
+
+
 def baseline_row(env_id: str, seed: int, steps: int, episodes: int) -> dict:
     """Train the baseline for ``env_id`` at ``seed`` for ``steps`` env steps and score it.
 
@@ -229,9 +258,10 @@ def baseline_row(env_id: str, seed: int, steps: int, episodes: int) -> dict:
 
 
 def run_baselines(envs: list[str], seeds: list[int], preset_name: str | None, table: str,
-                  command: str) -> list[dict]:
+                  command: str, random: bool = False) -> list[dict]:
     """Every env at every seed, at the suite's steps for the preset; rows already in ``table``
-    are kept, so an interrupted run goes on where it stopped.
+    are kept, so an interrupted run goes on where it stopped. ``random``: random play's rows
+    (``random_row``) instead of a trained baseline's.
 
     Introduced in: notebooks/06_your_env.ipynb
     """
@@ -241,16 +271,18 @@ def run_baselines(envs: list[str], seeds: list[int], preset_name: str | None, ta
     check_envs_and_seeds(envs, seeds)
     preset = presets.load_preset(preset_name)
     rows = read_csv(table) if os.path.exists(table) else []
-    done = {(r["env"], int(r["seed"])) for r in rows}
+    key = lambda r: (r["env"], int(r["seed"]), r["algo"] == "random")  # noqa: E731
+    done = {key(r) for r in rows}
     for env_id in envs:
         _, run = preset.dreamer_for(env_id)
         steps = int(run.steps * SUITE[env_id])
         for seed in seeds:
-            if (env_id, seed) in done:
+            if (env_id, seed, random) in done:
                 continue
-            row = baseline_row(env_id, seed, steps, run.final_eval_episodes)
+            row = (random_row(env_id, seed, run.final_eval_episodes) if random else
+                   baseline_row(env_id, seed, steps, run.final_eval_episodes))
             rows = [r for r in (read_csv(table) if os.path.exists(table) else [])
-                    if (r["env"], int(r["seed"])) != (env_id, seed)] + [row]
+                    if key(r) != key(row)] + [row]
             write_csv(table, rows, command, BASELINE_COLUMNS)
             print(f"{env_id} seed {seed}: {row['algo']} {row['return_mean']:.2f} ± "
                   f"{row['return_std']:.2f} over {row['episodes']} episodes "

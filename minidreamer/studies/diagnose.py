@@ -1,0 +1,193 @@
+"""Why a run has not learned: what its replay, its world model and its actor say.
+
+    python -m minidreamer diagnose runs/my_env
+
+An agent that stays at random play fails in one of a few places, and each can be read off the
+run folder without training anything more:
+
+1. **The replay**: did the agent ever meet a reward? The rewarded steps it holds (positive and
+   negative), the best episode return, how many episodes ended by termination (reaching a goal,
+   or failing) rather than by the time limit. An agent whose replay holds no success has
+   nothing to learn from; the cure is exploration or budget, not the model.
+2. **The reward head**: on the replay's rewarded steps, does the world model predict a reward of
+   the right sign, (a) with the frame in view (the posterior), and (b) one step ahead, from the
+   frames before and the action taken (the prior: what the actor's dreams use)? Right with the
+   frame but wrong ahead means the model cannot tell from the past which action pays: a memory
+   or a credit problem. Each sign's accuracy is averaged over positive and negative steps
+   separately, so a head that always says "0" or always "+" scores 0.5, not the share of the
+   commoner sign.
+3. **The actor**: its entropy at the first and last evaluations, beside the entropy of the
+   uniform policy (discrete actions). An entropy near zero before the first success is a policy
+   that stopped exploring.
+4. **The return normaliser**: the scale S = max(1, P95 - P5) the advantages are divided by
+   [DV3 Sec. 3], beside the imagined return. While S sits at its floor of 1, a return range far
+   below 1 gives advantages far below the entropy bonus's weight.
+
+References:
+    [DV3] Hafner et al., "Mastering Diverse Domains through World Models", arXiv:2301.04104.
+
+Introduced in: notebooks/06_your_env.ipynb
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import torch
+
+from minidreamer.dreamer.world_model import batch_to_torch
+
+WINDOW = 16  # frames filtered before a rewarded step: the run's seq_len at most
+
+
+def chronological(replay) -> list[dict[str, np.ndarray]]:
+    """Per stream (the training streams only), every field in the order it was written."""
+    out = []
+    for s in range(replay.streams):
+        n, cap = int(replay.filled[s]), replay.stream_capacity
+        order = np.arange(n) if n < cap else (int(replay.head[s]) + np.arange(cap)) % cap
+        out.append({k: v[s][order] for k, v in replay.data.items()})
+    return out
+
+
+def replay_summary(streams: list[dict[str, np.ndarray]]) -> dict:
+    """What rewards and episode ends the replay holds (check 1)."""
+    returns, terminated, episodes = [], 0, 0
+    for d in streams:
+        starts = np.flatnonzero(d["is_first"])
+        for a, b in zip(starts, list(starts[1:]) + [len(d["reward"])]):
+            if b - a < 2:
+                continue
+            returns.append(float(d["reward"][a + 1:b].sum()))  # a reset frame carries no reward
+            terminated += int(d["is_terminal"][a:b].any())
+            episodes += 1
+    rewards = np.concatenate([d["reward"] for d in streams])
+    return {"steps": int(len(rewards)), "positive_steps": int((rewards > 0).sum()),
+            "negative_steps": int((rewards < 0).sum()), "episodes": episodes,
+            "terminated": terminated,
+            "best_return": max(returns) if returns else float("nan"),
+            "mean_return": float(np.mean(returns)) if returns else float("nan")}
+
+
+def rewarded_windows(streams, window: int, limit: int, rng) -> dict[str, np.ndarray]:
+    """Up to ``limit`` windows of ``window`` steps, each ending at a step whose reward is not 0
+    and differs from the stream's most common reward (MountainCar's -1 at every step is not a
+    reward event); positive and negative ends drawn in equal numbers where both exist."""
+    ends = []
+    for s, d in enumerate(streams):
+        r = d["reward"]
+        values, counts = np.unique(r, return_counts=True)
+        usual = values[counts.argmax()]
+        idx = np.flatnonzero((r != 0) & (r != usual))
+        ends += [(s, int(i)) for i in idx if i >= window - 1]
+    if not ends:
+        return {}
+    sign = np.array([np.sign(streams[s]["reward"][i]) for s, i in ends])
+    picks = []
+    for value in (1.0, -1.0):
+        of_sign = np.flatnonzero(sign == value)
+        take = min(len(of_sign), limit // 2 if (sign == -value).any() else limit)
+        picks += list(rng.choice(of_sign, take, replace=False))
+    keys = ("obs", "action", "reward", "is_first", "is_terminal")
+    batch = {k: np.stack([streams[ends[p][0]][k][ends[p][1] - window + 1:ends[p][1] + 1]
+                          for p in picks]) for k in keys}
+    return batch
+
+
+def balanced_sign_accuracy(predicted: np.ndarray, target: np.ndarray) -> float:
+    """Mean over the signs present in ``target`` of the share predicted with that sign."""
+    right = [(np.sign(predicted[target > 0]) > 0).mean() if (target > 0).any() else None,
+             (np.sign(predicted[target < 0]) < 0).mean() if (target < 0).any() else None]
+    right = [r for r in right if r is not None]
+    return float(np.mean(right)) if right else float("nan")
+
+
+@torch.no_grad()
+def reward_sign_check(agent, streams, window: int = WINDOW, limit: int = 256,
+                      seed: int = 0) -> dict:
+    """Check 2: the reward head's sign on rewarded steps, posterior and one step ahead."""
+    from minidreamer.dreamer.imagine import open_loop
+
+    batch = rewarded_windows(streams, window, limit, np.random.default_rng(seed))
+    if not batch:
+        return {"rewarded_windows": 0}
+    wm = agent.world_model
+    data = batch_to_torch(batch, agent.device)
+    embed = wm.encoder(wm.preprocess(data["obs"]))
+    post, _ = wm.dynamics.observe(embed, data["action"], data["is_first"])
+    target = batch["reward"][:, -1]
+    posterior = wm.reward(post.features()[:, -1]).float().cpu().numpy()
+    _, prior = open_loop(wm, data["obs"], data["action"], data["is_first"], window - 1)
+    ahead = wm.reward(prior.features()[:, -1]).float().cpu().numpy()
+    return {"rewarded_windows": int(len(target)), "positive": int((target > 0).sum()),
+            "negative": int((target < 0).sum()),
+            "sign_posterior": balanced_sign_accuracy(posterior, target),
+            "sign_one_step_ahead": balanced_sign_accuracy(ahead, target)}
+
+
+def actor_summary(metrics: dict[str, np.ndarray], action_space) -> dict:
+    """Checks 3 and 4 from ``metrics.csv``: entropy and return scale, first and last rows."""
+    out = {}
+    for key in ("entropy", "return_scale", "return", "eval_sampled"):
+        if key in metrics:
+            values = metrics[key][np.isfinite(metrics[key])]
+            if len(values):
+                out[f"{key}_first"], out[f"{key}_last"] = float(values[0]), float(values[-1])
+    n = getattr(action_space, "n", None)
+    if n is not None:
+        out["entropy_uniform"] = math.log(int(n))
+    return out
+
+
+def diagnose(folder: str, limit: int = 256) -> dict:
+    """All four checks on a run folder of ``python -m minidreamer train`` (or of the suite).
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
+    from minidreamer.run_folder import load_run
+    from minidreamer.training.loop import read_metrics
+    from minidreamer.training.run_config import make_replay
+
+    checkpoint = os.path.join(folder, "checkpoint.pt")
+    if not os.path.exists(checkpoint):
+        raise FileNotFoundError(f"no checkpoint.pt in {folder!r}: diagnose reads the folder of "
+                                f"a run of `python -m minidreamer train --out FOLDER`")
+    agent, run, extra = load_run(checkpoint)
+    replay = make_replay(run)
+    replay.load(os.path.join(folder, "replay.npz"))
+    streams = chronological(replay)
+    window = min(WINDOW, run.seq_len)
+    return {"env": run.env_id, "trained_steps": int(extra.get("step", 0)),
+            "replay": replay_summary(streams),
+            "reward_head": reward_sign_check(agent, streams, window, limit),
+            "actor": actor_summary(read_metrics(folder), agent.action_space)}
+
+
+def report(result: dict) -> str:
+    """``diagnose``'s result as lines a user reads."""
+    r, h, a = result["replay"], result["reward_head"], result["actor"]
+    lines = [f"{result['env']}, {result['trained_steps']} env steps",
+             f"replay: {r['episodes']} episodes ({r['terminated']} ended by termination), "
+             f"best return {r['best_return']:.3g}, mean {r['mean_return']:.3g}; "
+             f"{r['positive_steps']} steps rewarded > 0 and {r['negative_steps']} < 0 "
+             f"of {r['steps']}"]
+    if h.get("rewarded_windows"):
+        lines.append(f"reward head, right sign on {h['rewarded_windows']} rewarded steps "
+                     f"({h['positive']} +, {h['negative']} -): {h['sign_posterior']:.2f} with "
+                     f"the frame, {h['sign_one_step_ahead']:.2f} one step ahead (0.5: no better "
+                     f"than one sign for all)")
+    else:
+        lines.append("reward head: the replay holds no reward event to check it on")
+    if "entropy_first" in a:
+        uniform = (f" (uniform policy {a['entropy_uniform']:.2f})" if "entropy_uniform" in a
+                   else "")
+        lines.append(f"actor entropy: {a['entropy_first']:.2f} at the first evaluation, "
+                     f"{a['entropy_last']:.2f} at the last{uniform}")
+    if "return_scale_last" in a:
+        lines.append(f"return scale S: {a['return_scale_first']:.3g} -> "
+                     f"{a['return_scale_last']:.3g} (floor 1); imagined return "
+                     f"{a.get('return_first', float('nan')):.3g} -> "
+                     f"{a.get('return_last', float('nan')):.3g}")
+    return "\n".join(lines)

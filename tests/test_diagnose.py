@@ -1,0 +1,59 @@
+"""``python -m minidreamer diagnose``: the replay's rewards, the reward head's sign, the actor."""
+
+import numpy as np
+import pytest
+
+from minidreamer.cli.main import main
+from minidreamer.studies import diagnose as D
+
+
+def stream(rewards, firsts):
+    n = len(rewards)
+    return {"obs": np.zeros((n, 2), np.float32), "action": np.zeros((n, 1), np.float32),
+            "reward": np.asarray(rewards, np.float32), "is_first": np.isin(np.arange(n), firsts),
+            "is_terminal": np.zeros(n, bool)}
+
+
+def test_sign_accuracy_is_balanced_over_the_signs_present():
+    target = np.array([1.0, 1.0, 1.0, -1.0])
+    assert D.balanced_sign_accuracy(np.ones(4), target) == 0.5  # one sign for all: 0.5, not 0.75
+    assert D.balanced_sign_accuracy(target * 0.3, target) == 1.0
+    assert D.balanced_sign_accuracy(np.array([1.0, -1.0, 1.0, 1.0]), target) == pytest.approx(
+        (2 / 3 + 0) / 2)
+    assert D.balanced_sign_accuracy(np.zeros(2), np.array([1.0, 1.0])) == 0.0
+
+
+def test_reward_events_skip_the_reward_every_step_has_and_balance_the_signs():
+    rng = np.random.default_rng(0)
+    # MountainCar: -1 at every step is no event
+    assert D.rewarded_windows([stream(-np.ones(50), [0])], 4, 10, rng) == {}
+    rewards = np.zeros(60)
+    rewards[[10, 20, 30, 40]] = 1.0
+    rewards[[15, 50]] = -1.0
+    batch = D.rewarded_windows([stream(rewards, [0, 25])], 4, 4, rng)
+    assert batch["obs"].shape == (4, 4, 2)
+    ends = batch["reward"][:, -1]
+    assert sorted(ends.tolist()) == [-1.0, -1.0, 1.0, 1.0]  # two of each, not four +
+    summary = D.replay_summary([stream(rewards, [0, 25])])
+    assert summary["episodes"] == 2 and summary["positive_steps"] == 4
+    assert summary["negative_steps"] == 2 and summary["best_return"] == 1.0
+
+
+def test_diagnose_reads_a_trained_run_folder(tmp_path, capsys):
+    out = str(tmp_path / "catch")
+    assert main(["train", "--env", "minidreamer/Catch-v0", "--preset", "tiny", "--out", out]) == 0
+    capsys.readouterr()
+    assert main(["diagnose", out]) == 0
+    printed = capsys.readouterr().out
+    assert "reward head, right sign on" in printed and "actor entropy" in printed
+    result = D.diagnose(out)
+    replay = result["replay"]
+    # Catch ends every episode with +1 or -1: one reward event per terminated episode
+    assert replay["episodes"] >= 1 and replay["terminated"] >= replay["episodes"] - 1
+    assert replay["positive_steps"] + replay["negative_steps"] >= replay["terminated"]
+    head = result["reward_head"]
+    assert head["rewarded_windows"] == head["positive"] + head["negative"] > 0
+    assert 0 <= head["sign_posterior"] <= 1 and 0 <= head["sign_one_step_ahead"] <= 1
+    assert result["actor"]["entropy_uniform"] == pytest.approx(np.log(3))
+    with pytest.raises(FileNotFoundError, match="no checkpoint.pt in"):
+        D.diagnose(str(tmp_path / "nothing"))
