@@ -35,8 +35,13 @@ def test_reward_events_skip_the_reward_every_step_has_and_balance_the_signs():
     ends = batch["reward"][:, -1]
     assert sorted(ends.tolist()) == [-1.0, -1.0, 1.0, 1.0]  # two of each, not four +
     summary = D.replay_summary([stream(rewards, [0, 25])])
-    assert summary["episodes"] == 2 and summary["positive_steps"] == 4
+    # the second episode is still running at the end of the stream: not a whole episode
+    assert summary["episodes"] == 1 and summary["positive_steps"] == 4
     assert summary["negative_steps"] == 2 and summary["best_return"] == 1.0
+    ended = stream(rewards, [0, 25])
+    ended["is_terminal"][59] = True
+    assert D.replay_summary([ended])["episodes"] == 2
+    assert D.replay_summary([ended])["terminated"] == 1
 
 
 def test_diagnose_reads_a_trained_run_folder(tmp_path, capsys):

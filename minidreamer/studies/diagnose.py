@@ -53,12 +53,13 @@ def chronological(replay) -> list[dict[str, np.ndarray]]:
 
 
 def replay_summary(streams: list[dict[str, np.ndarray]]) -> dict:
-    """What rewards and episode ends the replay holds (check 1)."""
+    """What rewards and episode ends the replay holds (check 1); episodes are the whole ones."""
     returns, terminated, episodes = [], 0, 0
     for d in streams:
         starts = np.flatnonzero(d["is_first"])
         for a, b in zip(starts, list(starts[1:]) + [len(d["reward"])]):
-            if b - a < 2:
+            last = b == len(d["reward"])  # the episode still running when training stopped
+            if b - a < 2 or (last and not d["is_terminal"][a:b].any()):
                 continue
             returns.append(float(d["reward"][a + 1:b].sum()))  # a reset frame carries no reward
             terminated += int(d["is_terminal"][a:b].any())
