@@ -48,9 +48,15 @@ def test_diagnose_reads_a_trained_run_folder(tmp_path, capsys):
     out = str(tmp_path / "catch")
     assert main(["train", "--env", "minidreamer/Catch-v0", "--preset", "tiny", "--out", out]) == 0
     capsys.readouterr()
-    assert main(["diagnose", out]) == 0
+    table = str(tmp_path / "d.csv")
+    assert main(["diagnose", out, "--table", table]) == 0
     printed = capsys.readouterr().out
     assert "reward head, right sign on" in printed and "actor entropy" in printed
+    from minidreamer.studies.tables import read_csv
+    (row,) = read_csv(table)
+    assert row["env"] == "minidreamer/Catch-v0" and row["seed"] == "0"
+    assert row["command"] == f"python -m minidreamer diagnose {out} --table {table}"
+    assert float(row["actor_entropy_uniform"]) == pytest.approx(np.log(3))
     result = D.diagnose(out)
     replay = result["replay"]
     # Catch ends every episode with +1 or -1: one reward event per terminated episode

@@ -99,11 +99,18 @@ def diagnose_run(args) -> dict:
 
     Introduced in: notebooks/06_your_env.ipynb
     """
-    from minidreamer.studies.diagnose import diagnose, report
+    from minidreamer.studies.diagnose import diagnose, flat_row, report
+    from minidreamer.studies.tables import command_line, write_csv
 
-    result = diagnose(args.folder)
-    print(report(result))
-    return result
+    results = [diagnose(folder) for folder in args.folders]
+    for result in results:
+        print(report(result), flush=True)
+    if args.table:  # one row per folder, every column from every check
+        rows = [flat_row(r) for r in results]
+        fields = list(dict.fromkeys(k for row in rows for k in row))
+        write_csv(args.table, [{k: row.get(k, "") for k in fields} for row in rows],
+                  command_line(["diagnose", *args.folders, "--table", args.table]), fields)
+    return {"folders": len(results), "table": args.table}
 
 
 COMMANDS = {"train": train, "eval": evaluate_run, "diagnose": diagnose_run, "worldmodels": worldmodels.command,

@@ -76,7 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     dg = sub.add_parser("diagnose", help="why a run has not learned: the rewards its replay "
                         "holds, the reward head's sign on them, the actor's entropy, the return "
                         "scale")
-    dg.add_argument("folder", help="a run folder (of train --out, or one of suite's)")
+    dg.add_argument("folders", nargs="+", help="run folders (of train --out, or suite's "
+                    "OUT/<env>/seed<k>)")
+    dg.add_argument("--table", default=None, help="also write one CSV row per folder here")
     wm = sub.add_parser("worldmodels", help="World Models on VizDoom Take Cover: collect, "
                         "train V and M, evolve C in the dream at each temperature, score it")
     add_preset(wm)

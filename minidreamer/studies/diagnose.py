@@ -160,16 +160,26 @@ def diagnose(folder: str, limit: int = 256) -> dict:
     replay.load(os.path.join(folder, "replay.npz"))
     streams = chronological(replay)
     window = min(WINDOW, run.seq_len)
-    return {"env": run.env_id, "trained_steps": int(extra.get("step", 0)),
+    return {"env": run.env_id, "seed": run.seed, "trained_steps": int(extra.get("step", 0)),
             "replay": replay_summary(streams),
             "reward_head": reward_sign_check(agent, streams, window, limit),
             "actor": actor_summary(read_metrics(folder), agent.action_space)}
 
 
+def flat_row(result: dict) -> dict:
+    """``diagnose``'s result as one row of a table: env, seed, steps, then ``part_key`` columns.
+    """
+    row = {k: result[k] for k in ("env", "seed", "trained_steps")}
+    for part in ("replay", "reward_head", "actor"):
+        for key, value in result[part].items():
+            row[f"{part}_{key}"] = value
+    return row
+
+
 def report(result: dict) -> str:
     """``diagnose``'s result as lines a user reads."""
     r, h, a = result["replay"], result["reward_head"], result["actor"]
-    lines = [f"{result['env']}, {result['trained_steps']} env steps",
+    lines = [f"{result['env']}, seed {result['seed']}, {result['trained_steps']} env steps",
              f"replay: {r['episodes']} episodes ({r['terminated']} ended by termination), "
              f"best return {r['best_return']:.3g}, mean {r['mean_return']:.3g}; "
              f"{r['positive_steps']} steps rewarded > 0 and {r['negative_steps']} < 0 "
