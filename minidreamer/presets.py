@@ -227,8 +227,7 @@ def small() -> Preset:
             catch, size=64, steps=100_000, prefill=5000, eval_every=10_000, eval_episodes=3,
             replay_capacity=100_000, checkpoint_every=10_000))}
     # World Models: 4% of [WM]'s rollouts, V at half width for 2 epochs, M at half the units,
-    # CMA-ES at half the population for 10 generations (notebook 01's controllers are near the
-    # dream's cap of 2100 tics by then), then one round of the iterative procedure [WM Sec. 5]
+    # CMA-ES at half the population for 10 generations, then one round of [WM Sec. 5]'s procedure
     worldmodels = WorldModelsRun(
         VAEConfig(z_size=32, depth=16, lr=1e-3), MDNRNNConfig(hidden=256, batch_size=16,
                                                               seq_len=500),

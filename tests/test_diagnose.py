@@ -55,6 +55,7 @@ def test_diagnose_reads_a_trained_run_folder(tmp_path, capsys):
     from minidreamer.studies.tables import read_csv
     (row,) = read_csv(table)
     assert row["env"] == "minidreamer/Catch-v0" and row["seed"] == "0"
+    assert row["settings"] == "default"
     assert row["command"] == f"python -m minidreamer diagnose {out} --table {table}"
     assert float(row["actor_entropy_uniform"]) == pytest.approx(np.log(3))
     result = D.diagnose(out)

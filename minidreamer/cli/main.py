@@ -113,7 +113,8 @@ def diagnose_run(args) -> dict:
     return {"folders": len(results), "table": args.table}
 
 
-COMMANDS = {"train": train, "eval": evaluate_run, "diagnose": diagnose_run, "worldmodels": worldmodels.command,
+COMMANDS = {"train": train, "eval": evaluate_run, "diagnose": diagnose_run,
+            "worldmodels": worldmodels.command,
             "blackouts": studies.blackouts, "ablations": studies.ablations,
             "suite": studies.suite, "baselines": studies.baselines}
 

@@ -210,7 +210,10 @@ def score(model, env_id: str, episodes: int, greedy: bool, seed: int = 10_000) -
 
 
 class RandomPolicy:
-    """Uniform random actions, with ``predict`` as SB3's models have it (for ``score``)."""
+    """Uniform random actions, with ``predict`` as SB3's models have it (for ``score``).
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
 
     def __init__(self, action_space: gymnasium.Space, seed: int):
         self.action_space = action_space

@@ -31,6 +31,7 @@ Introduced in: notebooks/06_your_env.ipynb
 
 from __future__ import annotations
 
+import json
 import math
 import os
 
@@ -43,7 +44,10 @@ WINDOW = 16  # frames filtered before a rewarded step: the run's seq_len at most
 
 
 def chronological(replay) -> list[dict[str, np.ndarray]]:
-    """Per stream (the training streams only), every field in the order it was written."""
+    """Per stream (the training streams only), every field in the order it was written.
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
     out = []
     for s in range(replay.streams):
         n, cap = int(replay.filled[s]), replay.stream_capacity
@@ -53,7 +57,10 @@ def chronological(replay) -> list[dict[str, np.ndarray]]:
 
 
 def replay_summary(streams: list[dict[str, np.ndarray]]) -> dict:
-    """What rewards and episode ends the replay holds (check 1); episodes are the whole ones."""
+    """What rewards and episode ends the replay holds (check 1); episodes are the whole ones.
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
     returns, terminated, episodes = [], 0, 0
     for d in streams:
         starts = np.flatnonzero(d["is_first"])
@@ -75,7 +82,10 @@ def replay_summary(streams: list[dict[str, np.ndarray]]) -> dict:
 def rewarded_windows(streams, window: int, limit: int, rng) -> dict[str, np.ndarray]:
     """Up to ``limit`` windows of ``window`` steps, each ending at a step whose reward is not 0
     and differs from the stream's most common reward (MountainCar's -1 at every step is not a
-    reward event); positive and negative ends drawn in equal numbers where both exist."""
+    reward event); positive and negative ends drawn in equal numbers where both exist.
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
     ends = []
     for s, d in enumerate(streams):
         r = d["reward"]
@@ -98,7 +108,10 @@ def rewarded_windows(streams, window: int, limit: int, rng) -> dict[str, np.ndar
 
 
 def balanced_sign_accuracy(predicted: np.ndarray, target: np.ndarray) -> float:
-    """Mean over the signs present in ``target`` of the share predicted with that sign."""
+    """Mean over the signs present in ``target`` of the share predicted with that sign.
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
     right = [(np.sign(predicted[target > 0]) > 0).mean() if (target > 0).any() else None,
              (np.sign(predicted[target < 0]) < 0).mean() if (target < 0).any() else None]
     right = [r for r in right if r is not None]
@@ -108,7 +121,10 @@ def balanced_sign_accuracy(predicted: np.ndarray, target: np.ndarray) -> float:
 @torch.no_grad()
 def reward_sign_check(agent, streams, window: int = WINDOW, limit: int = 256,
                       seed: int = 0) -> dict:
-    """Check 2: the reward head's sign on rewarded steps, posterior and one step ahead."""
+    """Check 2: the reward head's sign on rewarded steps, posterior and one step ahead.
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
     from minidreamer.dreamer.imagine import open_loop
 
     batch = rewarded_windows(streams, window, limit, np.random.default_rng(seed))
@@ -129,7 +145,10 @@ def reward_sign_check(agent, streams, window: int = WINDOW, limit: int = 256,
 
 
 def actor_summary(metrics: dict[str, np.ndarray], action_space) -> dict:
-    """Checks 3 and 4 from ``metrics.csv``: entropy and return scale, first and last rows."""
+    """Checks 3 and 4 from ``metrics.csv``: entropy and return scale, first and last rows.
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
     out = {}
     for key in ("entropy", "return_scale", "return", "eval_sampled"):
         if key in metrics:
@@ -160,7 +179,10 @@ def diagnose(folder: str, limit: int = 256) -> dict:
     replay.load(os.path.join(folder, "replay.npz"))
     streams = chronological(replay)
     window = min(WINDOW, run.seq_len)
-    return {"env": run.env_id, "seed": run.seed, "trained_steps": int(extra.get("step", 0)),
+    with open(os.path.join(folder, "config.json")) as f:
+        settings = " ".join(json.load(f).get("settings") or []) or "default"
+    return {"env": run.env_id, "seed": run.seed, "settings": settings,
+            "trained_steps": int(extra.get("step", 0)),
             "replay": replay_summary(streams),
             "reward_head": reward_sign_check(agent, streams, window, limit),
             "actor": actor_summary(read_metrics(folder), agent.action_space)}
@@ -168,8 +190,10 @@ def diagnose(folder: str, limit: int = 256) -> dict:
 
 def flat_row(result: dict) -> dict:
     """``diagnose``'s result as one row of a table: env, seed, steps, then ``part_key`` columns.
+
+    Introduced in: notebooks/06_your_env.ipynb
     """
-    row = {k: result[k] for k in ("env", "seed", "trained_steps")}
+    row = {k: result[k] for k in ("env", "seed", "settings", "trained_steps")}
     for part in ("replay", "reward_head", "actor"):
         for key, value in result[part].items():
             row[f"{part}_{key}"] = value
@@ -177,9 +201,13 @@ def flat_row(result: dict) -> dict:
 
 
 def report(result: dict) -> str:
-    """``diagnose``'s result as lines a user reads."""
+    """``diagnose``'s result as lines a user reads.
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
     r, h, a = result["replay"], result["reward_head"], result["actor"]
-    lines = [f"{result['env']}, seed {result['seed']}, {result['trained_steps']} env steps",
+    lines = [f"{result['env']}, seed {result['seed']}, {result['trained_steps']} env steps"
+             + ("" if result["settings"] == "default" else f", {result['settings']}"),
              f"replay: {r['episodes']} episodes ({r['terminated']} ended by termination), "
              f"best return {r['best_return']:.3g}, mean {r['mean_return']:.3g}; "
              f"{r['positive_steps']} steps rewarded > 0 and {r['negative_steps']} < 0 "
