@@ -13,7 +13,7 @@ import minidreamer
 
 PACKAGE = pathlib.Path(minidreamer.__file__).parent
 LEVELS = {
-    "machine": 0, "show": 0, "viz": 0, "checkpoint": 0,  # no minidreamer imports at all
+    "machine": 0, "show": 0, "viz": 0, "checkpoint": 0, "distributed": 0,  # no minidreamer imports
     "blocks": 1,  # layers and distributions
     "envs": 2,
     "worldmodels": 3, "transformer": 3,  # the two generations that stand on blocks alone

@@ -24,6 +24,7 @@ import signal
 import sys
 import threading
 
+from minidreamer import distributed
 from minidreamer.cli import studies, worldmodels
 from minidreamer.cli.parser import build_parser
 from minidreamer.dreamer.agent import load_checkpoint
@@ -32,7 +33,8 @@ from minidreamer.envs.games import SIZES
 from minidreamer.machine import COMPILE_VAR, PRECISION_VAR, check_precision
 from minidreamer.run_folder import load_run, setup_run, write_run_config
 from minidreamer.training.evaluate import evaluate
-from minidreamer.training.loop import train_agent
+from minidreamer.training.loop import check_out_dir, train_agent
+from minidreamer.training.parallel import check_ranks
 
 
 def _env_kwargs(pairs: list[str]) -> dict:
@@ -63,6 +65,8 @@ def train(args) -> dict:
     """
     if args.size is not None and args.size not in SIZES:
         raise ValueError(f"--size {args.size}: use a power of two in {SIZES}")
+    check_out_dir(args.out)
+    distributed.init(args.device)  # under torchrun: join the other ranks (else nothing)
     core = {"dynamics": args.dynamics, "memory_length": args.memory_length,
             "blackout": args.blackout_strategy, "decoder": False if args.no_decoder else None}
     fields = {"env_kwargs": _env_kwargs(args.env_arg), "blackout": parse_blackout(args.blackout),
@@ -71,9 +75,14 @@ def train(args) -> dict:
     preset, agent, run = setup_run(args.env, args.preset, args.device, args.seed, args.steps,
                                    core, fields, args.set)
     checkpoint = os.path.join(args.out, "checkpoint.pt")
-    if os.path.exists(checkpoint):  # another env's or config's run: refused before
-        load_checkpoint(agent, checkpoint)  # its config.json is overwritten
-    write_run_config(args.out, preset.name, run, core, args.set)
+
+    def check_and_write():  # rank 0 alone reads and writes the folder
+        if os.path.exists(checkpoint):  # another env's or config's run, or another number of
+            extra = load_checkpoint(agent, checkpoint)  # ranks: refused before its config.json
+            check_ranks(int(extra.get("ranks", 1)), args.out)  # is overwritten
+        write_run_config(args.out, preset.name, run, core, args.set)
+
+    distributed.on_main(check_and_write)
     return train_agent(agent, run, args.out)
 
 
@@ -131,7 +140,9 @@ def main(argv: list[str] | None = None) -> int:
         os.environ[PRECISION_VAR] = check_precision(args.precision, " (--precision)")
     if getattr(args, "compile", False):  # Dreamer reads it (machine.compile_enabled)
         os.environ[COMPILE_VAR] = "1"
-    print(json.dumps(COMMANDS[args.command](args)))
+    result = COMMANDS[args.command](args)
+    if distributed.rank() == 0:  # under torchrun, one line for the run
+        print(json.dumps(result))
     return 0
 
 

@@ -31,7 +31,7 @@ import dataclasses
 import torch
 from torch import nn
 
-from minidreamer import machine
+from minidreamer import distributed, machine
 from minidreamer.blocks.categorical import OneHotCategorical
 from minidreamer.blocks.distributions import (BoundedNormal, symlog, twohot_bins, twohot_loss,
                                               twohot_mean)
@@ -292,5 +292,7 @@ class ActorCritic(nn.Module):
         if loss is not None:  # None: the gradients are there already
             opt.zero_grad(set_to_none=True)
             loss.backward()
-        torch.nn.utils.clip_grad_norm_(list(params), self.config.grad_clip)
+        params = list(params)
+        distributed.average_gradients(params)  # several ranks: their mean gradient
+        torch.nn.utils.clip_grad_norm_(params, self.config.grad_clip)
         opt.step()

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from minidreamer import machine
+from minidreamer import distributed, machine
 from minidreamer.checkpoint import config_diff, config_dict, read_file, save_atomic
 from minidreamer.dreamer.actor_critic import ActorCritic, ActorCriticConfig
 from minidreamer.dreamer.rssm import RSSMConfig
@@ -163,6 +163,7 @@ class Dreamer(torch.nn.Module):
             raise FloatingPointError(f"world-model loss is not finite: {bad}")
         self.wm_opt.zero_grad(set_to_none=True)
         loss.backward()
+        distributed.average_gradients(wm.parameters())  # several ranks: their mean gradient
         torch.nn.utils.clip_grad_norm_(wm.parameters(), wm.config.grad_clip)
         self.warm_up_core()
         self.wm_opt.step()

@@ -14,6 +14,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from minidreamer import distributed
+
 
 def lambda_return(reward: torch.Tensor, cont: torch.Tensor, value: torch.Tensor,
                   discount: float, lambda_: float) -> torch.Tensor:
@@ -56,7 +58,8 @@ class ReturnNorm(nn.Module):
     @torch.no_grad()
     def update(self, returns: torch.Tensor) -> torch.Tensor:
         """Fold a batch of returns into the EMA; the current max(1, S)."""
-        flat = returns.detach().flatten().float()
+        # several ranks: the percentiles of all their returns, so every rank's scale is the same
+        flat = distributed.gather(returns.detach().flatten().float())
         # both percentiles from one sort (two quantile calls sort twice)
         low, high = torch.quantile(flat, flat.new_tensor([self.low, self.high]))
         span = high - low

@@ -31,8 +31,10 @@ import time
 import numpy as np
 from tqdm.auto import tqdm
 
+from minidreamer import distributed
 from minidreamer.dreamer.agent import Dreamer, load_checkpoint, save_checkpoint
 from minidreamer.envs.spaces import encode_action
+from minidreamer.training import parallel
 from minidreamer.training.evaluate import evaluate
 from minidreamer.training.replay import Replay
 from minidreamer.training.run_config import RunConfig, make_envs, make_replay, observed_flags
@@ -158,68 +160,121 @@ def earned_updates(agent: Dreamer, run: RunConfig, replay: Replay, rng: np.rando
 
 def resume(agent: Dreamer, replay: Replay, out_dir: str) -> Counts:
     """Load the run folder's checkpoint and replay into ``agent`` and ``replay``, if it has them.
+    With several ranks, rank 0 reads the folder and every rank gets its part
+    (``training/parallel.py``).
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
-    ckpt, replay_path, _ = _paths(out_dir)
-    if not os.path.exists(ckpt):
-        return Counts()
-    extra = load_checkpoint(agent, ckpt)
-    replay.load(replay_path)
-    return Counts(int(extra["step"]), int(extra["updates"]), float(extra["credit"]),
-                  float(extra["seconds"]))
+    ckpt = _paths(out_dir)[0]
+
+    def read():
+        if not os.path.exists(ckpt):
+            return None, 1
+        extra = load_checkpoint(agent, ckpt)
+        return Counts(int(extra["step"]), int(extra["updates"]), float(extra["credit"]),
+                      float(extra["seconds"])), int(extra.get("ranks", 1))
+
+    count, ranks = distributed.on_main(read)
+    if count is not None:
+        parallel.check_ranks(ranks, out_dir)
+        parallel.load_replays(replay, out_dir)
+    parallel.share_agent(agent)
+    return count or Counts()
 
 
 def save(agent: Dreamer, replay: Replay, out_dir: str, count: Counts, start: float):
-    """Write the checkpoint (with ``count``) and the replay into the run folder, atomically.
+    """Write the checkpoint (with ``count``) and the replay into the run folder, atomically
+    (with several ranks, rank 0 writes them all; every rank calls it).
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
-    ckpt, replay_path, _ = _paths(out_dir)
-    save_checkpoint(agent, ckpt, step=count.step, updates=count.updates, credit=count.credit,
-                    seconds=count.before + time.perf_counter() - start)
-    replay.save(replay_path)
+    if distributed.rank() == 0:
+        save_checkpoint(agent, _paths(out_dir)[0], step=count.step, updates=count.updates,
+                        credit=count.credit, ranks=distributed.world(),
+                        seconds=count.before + time.perf_counter() - start)
+    parallel.save_replays(replay, out_dir)
+
+
+def check_out_dir(out_dir: str) -> str:
+    """``out_dir``, after refusing a path that is a file (a run folder is a folder).
+
+    Introduced in: notebooks/03_dreamer.ipynb
+    """
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise ValueError(f"{out_dir!r} is a file, not a run folder: name a new folder, or the "
+                         f"folder of a run to resume")
+    return out_dir
+
+
+class Interrupts:
+    """How a run stops early, as a context manager: Ctrl-C and SIGTERM raise KeyboardInterrupt
+    in one process (``sigterm_as_ctrl_c``); with several ranks they set a flag that every rank
+    reads once an iteration (``distributed.StopFlag``), so all ranks stop at the same step.
+
+    Introduced in: notebooks/03_dreamer.ipynb
+    """
+
+    def __enter__(self):
+        self.flag = distributed.StopFlag().__enter__() if distributed.world() > 1 else None
+        self.held = sigterm_as_ctrl_c() if self.flag is None else None
+        return self
+
+    def __exit__(self, *exc):
+        if self.flag is not None:
+            self.flag.__exit__(*exc)
+        if self.held is not None:
+            signal.signal(signal.SIGTERM, self.held)
+        return False
+
+    def requested(self) -> bool:
+        return self.flag is not None and self.flag.requested()
 
 
 def train_agent(agent: Dreamer, run: RunConfig, out_dir: str, progress: bool = True) -> dict:
     """Train ``agent`` on ``run.env_id`` until ``run.steps`` env steps, resuming from ``out_dir``.
 
     Returns a summary: env steps and updates done, wall time, whether it was interrupted (by
-    Ctrl-C, the notebook's stop button, or SIGTERM: ``sigterm_as_ctrl_c``).
+    Ctrl-C, the stop button, SIGTERM). Under ``torchrun`` each rank runs it (``parallel.py``).
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
-    os.makedirs(out_dir, exist_ok=True)
+    rank, n = distributed.rank(), run.num_envs * distributed.world()  # n: env steps a loop
+    if rank == 0:
+        os.makedirs(check_out_dir(out_dir), exist_ok=True)
     replay = make_replay(run)
-    count, n = resume(agent, replay, out_dir), run.num_envs
-    log, rng = MetricsLog(_paths(out_dir)[2]), np.random.default_rng(run.seed + count.step)
-    world, losses, start, interrupted = Interaction(run, count.step), [], time.perf_counter(), False
-    bar = tqdm(total=run.steps, initial=count.step, desc="env steps", disable=not progress)
-    held = sigterm_as_ctrl_c()
-    try:
-        while count.step < run.steps:
-            world.step(agent, replay, random=count.step < run.prefill)
-            count.step += n
-            bar.update(n)
-            losses += earned_updates(agent, run, replay, rng, count, _paths(out_dir)[0])
-            if count.step % run.eval_every < n or count.step >= run.steps:
-                row = _evaluation_row(agent, run, count, start, world.finished, losses, replay)
-                log.write(row)
-                bar.set_postfix(eval=f"{row['eval_sampled']:.2f}", updates=count.updates)
-                world.finished, losses = world.finished[-20:], []
-            if count.step % run.checkpoint_every < n:
-                save(agent, replay, out_dir, count, start)
-    except KeyboardInterrupt:
-        interrupted = True
+    count, log = resume(agent, replay, out_dir), MetricsLog(_paths(out_dir)[2])
+    own = parallel.rank_run(run, rank)  # this rank's envs and draws
+    rng, world = np.random.default_rng(own.seed + count.step), Interaction(own, count.step)
+    losses, start, bar = [], time.perf_counter(), tqdm(
+        total=run.steps, initial=count.step, desc="env steps", disable=not progress or rank)
+    with Interrupts() as stop:
+        try:
+            while count.step < run.steps and not stop.requested():
+                world.step(agent, replay, random=count.step < run.prefill)
+                count.step += n
+                bar.update(n)
+                losses += earned_updates(agent, run, replay, rng, count, _paths(out_dir)[0])
+                if rank == 0 and (count.step % run.eval_every < n or count.step >= run.steps):
+                    row = _evaluation_row(agent, run, count, start, world.finished, losses, replay)
+                    log.write(row)
+                    bar.set_postfix(eval=f"{row['eval_sampled']:.2f}", updates=count.updates)
+                    world.finished, losses = world.finished[-20:], []
+                if count.step % run.checkpoint_every < n:
+                    save(agent, replay, out_dir, count, start)
+        except KeyboardInterrupt:
+            pass  # one process: the signal raised here; what was done is saved below
+        finally:
+            bar.close()
+            world.envs.close()
+    save(agent, replay, out_dir, count, start)
+    return _summary(count, run, out_dir, rank, start)
+
+
+def _summary(count: Counts, run: RunConfig, out_dir: str, rank: int, start: float) -> dict:
+    if count.step < run.steps and rank == 0:
         print(f"interrupted at env step {count.step}: checkpoint saved in {out_dir}; "
               f"call train_agent again with the same folder to resume")
-    finally:
-        bar.close()
-        world.envs.close()
-        if held is not None:
-            signal.signal(signal.SIGTERM, held)
-    save(agent, replay, out_dir, count, start)
-    return {"steps": count.step, "updates": count.updates, "interrupted": interrupted,
+    return {"steps": count.step, "updates": count.updates, "interrupted": count.step < run.steps,
             "seconds": count.before + time.perf_counter() - start}
 
 

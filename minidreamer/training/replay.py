@@ -201,25 +201,34 @@ class Replay:
         Introduced in: notebooks/00_start_here.ipynb
         """
         tmp = f"{path}.tmp"
-        # the filled prefix of each stream only (a ring buffer fills from 0): a run's first
-        # checkpoint of 64x64 RGB frames is 20k steps, not the 100k steps of zeros of its capacity
-        n = int(self.filled.max()) if len(self.filled) else 0
         with open(tmp, "wb") as f:
-            fields = {f"data_{k}": v[:, :n] for k, v in self.data.items()}
-            np.savez(f, head=self.head, filled=self.filled, streams=self.streams,
-                     capacity=self.config.capacity, **fields)
+            self.write(f)
         os.replace(tmp, path)
 
-    def load(self, path: str) -> None:
-        """Restore a buffer written by ``save``; refuses one made with other sizes.
+    def write(self, f) -> None:
+        """Write the buffer as ``.npz`` into an open binary file ``f`` (``save`` names a path).
 
         Introduced in: notebooks/00_start_here.ipynb
         """
+        # the filled prefix of each stream only (a ring buffer fills from 0): a run's first
+        # checkpoint of 64x64 RGB frames is 20k steps, not the 100k steps of zeros of its capacity
+        n = int(self.filled.max()) if len(self.filled) else 0
+        fields = {f"data_{k}": v[:, :n] for k, v in self.data.items()}
+        np.savez(f, head=self.head, filled=self.filled, streams=self.streams,
+                 capacity=self.config.capacity, **fields)
+
+    def load(self, path, name: str | None = None) -> None:
+        """Restore a buffer written by ``save`` (``path``: a path or an open binary file, then
+        ``name`` says what it is in errors); refuses one made with other sizes.
+
+        Introduced in: notebooks/00_start_here.ipynb
+        """
+        name = path if name is None else name
         with np.load(path, allow_pickle=False) as f:
             saved = (int(f["streams"]), int(f["capacity"]), len(f["head"]))
             mine = (self.streams, self.config.capacity, len(self.head))
             if saved != mine:
-                raise ValueError(f"{path} holds a replay with (streams, capacity, streams incl. "
+                raise ValueError(f"{name} holds a replay with (streams, capacity, streams incl. "
                                  f"eval) = {saved}; this one has {mine}")
             self.head, self.filled = f["head"].copy(), f["filled"].copy()
             self.data = {}
