@@ -51,13 +51,21 @@ def fake_batch(B, T, size, A, rng):
             "is_terminal": np.zeros((B, T), bool)}
 
 
+def sync():
+    """Wait for the GPU's queued work (a CUDA call returns before it is done)."""
+    if torch.cuda.is_available():
+        torch.cuda.synchronize()
+
+
 def per_call(fn, calls: int) -> list[float]:
     """Seconds of each of ``calls`` calls of ``fn``, after one warm-up call."""
     fn()
     times = []
     for _ in range(calls):
+        sync()
         t0 = time.perf_counter()
         fn()
+        sync()
         times.append(time.perf_counter() - t0)
     return times
 
@@ -65,8 +73,8 @@ def per_call(fn, calls: int) -> list[float]:
 def time_parts(agent: Dreamer, batch, calls: int) -> dict[str, list[float]]:
     """Per-call seconds of the world-model step, the actor-critic step, and the full update."""
     wm, ac = agent.world_model, agent.actor_critic
-    data = batch_to_torch(batch)
-    dtype = agent.compute_dtype(data["reward"].numel())
+    data = batch_to_torch(batch, agent.device)
+    dtype = agent.dtype
 
     def wm_step():
         with machine.autocast(dtype, agent.device):
@@ -77,7 +85,7 @@ def time_parts(agent: Dreamer, batch, calls: int) -> dict[str, list[float]]:
         return post.map(lambda x: x.detach().flatten(0, 1))
 
     start_states = wm_step()
-    cont = torch.ones(len(start_states.deter))
+    cont = torch.ones(len(start_states.deter), device=agent.device)
     return {"world model": per_call(wm_step, calls),
             "actor-critic": per_call(lambda: ac.update(wm, start_states, cont, dtype), calls),
             "full update": per_call(lambda: agent.train_step(batch), calls)}
@@ -85,7 +93,7 @@ def time_parts(agent: Dreamer, batch, calls: int) -> dict[str, list[float]]:
 
 def matmul_rate(dtype: torch.dtype, n: int = 2048, reps: int = 5) -> float:
     """FLOP/s of an n x n x n matrix product in ``dtype`` (the best of ``reps``)."""
-    a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
+    a, b = (torch.randn(n, n, device=machine.device()).to(dtype) for _ in range(2))
     a @ b
     best = min(per_call(lambda: a @ b, reps))
     return 2 * n**3 / best
@@ -101,7 +109,9 @@ def update_flops(agent: Dreamer, batch) -> float:
 
 
 def precisions() -> list[str]:
-    """float32, and bfloat16 where this machine runs bf16 matmuls at all."""
+    """float32, and bfloat16 where this machine (its GPU, if PyTorch sees one) runs bf16."""
+    if machine.device().type == "cuda":
+        return ["float32"] + (["bfloat16"] if torch.cuda.is_bf16_supported() else [])
     return ["float32"] + (["bfloat16"] if machine.bf16_speedup("cpu") > 0 else [])
 
 
@@ -120,11 +130,13 @@ def report(label, config, obs_size, B, T, calls, rng, floor=False, compile=False
                 first[key] = time.perf_counter() - t0
             results[key] = time_parts(agent, batch, calls)
     names = list(results)
-    rows, width = B * T, config.actor_critic.units
-    speedup = machine.bf16_speedup("cpu", rows, width)
-    auto = machine.dtype_name(machine.precision("auto", "cpu", rows, width))
+    rows, width, dev = B * T, config.actor_critic.units, machine.device()
+    auto = machine.dtype_name(machine.precision("auto", dev, rows, width))
+    probe = (f"auto's probe ({rows} x {width} block): bf16 "
+             f"{machine.bf16_speedup('cpu', rows, width):.2f}x" if dev.type == "cpu" else
+             f"on {torch.cuda.get_device_name()}")
     print(f"\n{label}: batch {B}x{T}, {obs_size}x{obs_size} frames; median s [min-max] of "
-          f"{calls} calls; auto's probe ({rows} x {width} block): bf16 {speedup:.2f}x -> {auto}")
+          f"{calls} calls; {probe} -> auto: {auto}")
     print("  part          " + "".join(f"{n:>24s}" for n in names))
     for part in results[names[0]]:
         cells = []

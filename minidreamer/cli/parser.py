@@ -96,6 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
     wm.add_argument("--table", default=None, help="CSV to write the temperature table to "
                     "(default: OUT/temperatures.csv)")
     wm.add_argument("--seed", type=int, default=0, help="seed of rollouts, training and CMA-ES")
+    wm.add_argument("--workers", type=int, default=None, help="processes that score each "
+                    "generation's candidates and the real episodes, e.g. one per core (the same "
+                    "controller as one process; under torchrun the ranks are the workers)")
     wm.add_argument("--ship", default=None, help="copy the trained V and M (weights, configs, the "
                     "dreams' start latents, info.json) to this folder, e.g. data/worldmodels_long")
     wm.add_argument("--from", dest="from_dir", default=None, help="a folder of shipped V and M: "

@@ -22,13 +22,14 @@ import os
 
 import torch
 
-from minidreamer import presets
+from minidreamer import distributed, presets
 from minidreamer.checkpoint import read_file
 from minidreamer.machine import cpu_name
 from minidreamer.cli.studies import write_table
 from minidreamer.worldmodels import pipeline as W
 from minidreamer.worldmodels.files import load_shipped, ship
 from minidreamer.worldmodels.iterative import iterate
+from minidreamer.worldmodels.workers import RankWorkers, Workers, serve
 
 
 def hardware() -> str:
@@ -76,8 +77,9 @@ def pipeline(run: W.WorldModelsRun, out: str, seed: int, ship_to: str | None = N
     return vae, rnn, starts
 
 
-def from_args(args) -> tuple[list[dict], str, str]:
+def from_args(args, workers=None) -> tuple[list[dict], str, str]:
     """``python -m minidreamer worldmodels``: the rows of its table, its command, its path.
+    ``workers``: who scores the candidates and the real episodes (``worldmodels.workers``).
 
     Introduced in: notebooks/01_world_models.ipynb
     """
@@ -121,9 +123,9 @@ def from_args(args) -> tuple[list[dict], str, str]:
             run.controller, temperature=tau, use_h=not args.z_only, use_c=not args.z_only,
             generations=args.generations or run.controller.generations))
         row(configs[-1], W.evolve_and_score(run, args.out, vae, rnn, starts, configs[-1],
-                                            args.seed), 0)
-    for k, r in enumerate(iterate(run, args.out, vae, configs[0], args.seed) if run.rounds
-                          else [], 1):
+                                            args.seed, workers=workers), 0)
+    for k, r in enumerate(iterate(run, args.out, vae, configs[0], args.seed, workers=workers)
+                          if run.rounds else [], 1):
         row(configs[0], r, k)
     table = args.table or os.path.join(args.out, "temperatures.csv")
     command += (f" --table {table} --temperatures {' '.join(str(c.temperature) for c in configs)}"
@@ -139,5 +141,14 @@ def command(args) -> dict:
 
     Introduced in: notebooks/01_world_models.ipynb
     """
-    rows, command, table = from_args(args)
+    distributed.init("cpu")  # under torchrun: the ranks score candidates; rank 0 runs the rest
+    if distributed.world() > 1:
+        if (args.workers or 1) > 1:
+            raise ValueError(f"--workers {args.workers} under torchrun: the ranks are the "
+                             f"workers; start one process per core with --nproc-per-node")
+        if distributed.rank() > 0:
+            serve()
+            return {"rank": distributed.rank(), "served": True}
+    with RankWorkers() if distributed.world() > 1 else Workers(args.workers or 1) as workers:
+        rows, command, table = from_args(args, workers)
     return write_table(table, rows, command)

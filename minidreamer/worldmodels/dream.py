@@ -29,7 +29,7 @@ import torch
 
 from minidreamer.worldmodels.controller import (ControllerConfig, controller_inputs, linear_actions,
                                                 to_discrete)
-from minidreamer.worldmodels.mdnrnn import MDNRNN, LSTMState, sample_mdn
+from minidreamer.worldmodels.mdnrnn import MDNRNN, LSTMState, mdn_noise, sample_mdn
 from minidreamer.worldmodels.vae import VAE, sample_latent
 
 NUM_ACTIONS = 3  # Take Cover: stay, right, left
@@ -56,34 +56,46 @@ def start_latents(starts: tuple[torch.Tensor, torch.Tensor], n: int,
 
 @torch.no_grad()
 def dream_returns(rnn: MDNRNN, config: ControllerConfig, params: np.ndarray, dreams: int,
-                  starts: tuple[torch.Tensor, torch.Tensor], seed: int = 0) -> np.ndarray:
+                  starts: tuple[torch.Tensor, torch.Tensor], seed: int = 0,
+                  candidates: range | None = None) -> np.ndarray:
     """Dream survival of each controller in ``params``, all its dreams batched together.
 
-    Shapes: ``params (P, I + 1) -> returns (P, dreams)``.
+    Each step draws the noise of every candidate's every dream, and each dream takes its own
+    row of it: a dream's noise does not depend on which others are still running, or dreamt
+    at all. So ``candidates`` (a range of rows of ``params``; default all) can be dreamt apart,
+    by several workers, and give the returns the whole batch gives them.
+
+    Shapes: ``params (P, I + 1) -> returns (len(candidates), dreams)``.
 
     Introduced in: notebooks/01_world_models.ipynb
     """
     # NOTE(precision): float32 whatever machine.precision says: M's cell state c is carried
     # through up to 2100 steps here, and bf16 would round it at every one; nor is it faster
     # (benchmarks/dream.py measures both).
-    g = torch.Generator().manual_seed(seed)
-    P = len(params)
-    theta = torch.as_tensor(params, dtype=torch.float32).repeat_interleave(dreams, 0)  # (N, I+1)
-    alive = torch.arange(P * dreams)  # which dreams are still running
-    z = start_latents(starts, P * dreams, g)  # (N, Z)
-    state = rnn.initial(P * dreams)
-    steps = torch.zeros(P * dreams)
+    g, N = torch.Generator().manual_seed(seed), len(params) * dreams
+    mine = range(len(params)) if candidates is None else candidates
+    row = torch.arange(mine.start * dreams, mine.stop * dreams)  # each dream's row of the noise
+    theta = torch.as_tensor(params[mine.start:mine.stop], dtype=torch.float32)
+    theta = theta.repeat_interleave(dreams, 0)  # (n, I+1)
+    alive = torch.arange(len(row))  # which of these dreams are still running
+    z = start_latents(starts, N, g)[row]  # (n, Z)
+    state = rnn.initial(len(row))
+    steps = torch.zeros(len(row))
     for _ in range(config.max_steps):
         a = to_discrete(linear_actions(theta, controller_inputs(config, z, state.h, state.c)))
         out, state = rnn(z[:, None], one_hot(a)[:, None], state)
         steps[alive] += 1  # +1 for each step survived, the death step included [WM code]
         keep = out.done[:, 0] <= 0  # [WM code] the dream ends where the done logit is > 0
-        z = sample_mdn(type(out)(*(x[:, 0] for x in out)), config.temperature, g)
-        alive, z, theta = alive[keep], z[keep], theta[keep]
+        noise = None
+        if config.temperature > 0:
+            u, eps = mdn_noise(N, rnn.z_size, rnn.config.mixtures, g)  # every dream's
+            noise = (u[row], eps[row])
+        z = sample_mdn(type(out)(*(x[:, 0] for x in out)), config.temperature, noise=noise)
+        alive, z, theta, row = alive[keep], z[keep], theta[keep], row[keep]
         state = LSTMState(state.h[keep], state.c[keep])
         if len(alive) == 0:
             break
-    return steps.reshape(P, dreams).numpy()
+    return steps.reshape(len(mine), dreams).numpy()
 
 
 class DreamEnv(gymnasium.Env):
@@ -233,7 +245,9 @@ def play_real(make_game, vae: VAE, rnn: MDNRNN, config: ControllerConfig, params
     """C in ``envs`` real games at once; returns each episode's return and, if ``record``, frames.
 
     Each game steps on its own, but V's encoding, C and M's step run once for all games, which
-    is most of the cost of a step (``benchmarks/dream.py``). Episode i is seeded ``seed + i``.
+    is most of the cost of a step (``benchmarks/dream.py``). Episode i is seeded ``seed + i``,
+    and so is V's sampling noise in it: an episode plays the same whichever games run beside
+    it, so episodes can be split among workers (``workers.score_real``).
     With ``explore > 0`` each episode draws ``eps ~ U(0, explore)`` and ``explore_moves`` mixes
     random held moves into C's. Recorded episodes are dicts like ``random_episode``'s:
     ``obs (T, 3, 64, 64)`` uint8, ``action (T,)`` the move played, ``done (T,)`` the death step.
@@ -242,7 +256,8 @@ def play_real(make_game, vae: VAE, rnn: MDNRNN, config: ControllerConfig, params
     """
     from tqdm.auto import tqdm
 
-    g, rng = torch.Generator().manual_seed(seed), np.random.default_rng(seed)
+    rng = np.random.default_rng(seed)
+    noise = [torch.Generator().manual_seed(seed + i) for i in range(episodes)]  # V's, per episode
     games = [make_game() for _ in range(min(envs, episodes))]
     N = len(games)
     frames = np.stack([game.reset(seed=seed + i)[0] for i, game in enumerate(games)])
@@ -254,7 +269,10 @@ def play_real(make_game, vae: VAE, rnn: MDNRNN, config: ControllerConfig, params
     state, theta = rnn.initial(N), torch.as_tensor(params, dtype=torch.float32)[None]
     bar = tqdm(total=episodes, desc="real game", disable=not progress, leave=False)
     while any(e is not None for e in episode_of):
-        z = sample_latent(*vae.encode(torch.from_numpy(frames)), g)  # (N, Z)
+        mu, logvar = vae.encode(torch.from_numpy(frames))
+        eps = torch.stack([torch.randn(mu.shape[1:], generator=noise[e]) if e is not None else
+                           torch.zeros(mu.shape[1:]) for e in episode_of])
+        z = mu + torch.exp(0.5 * logvar) * eps  # (N, Z): sample_latent with each game's noise
         x = controller_inputs(config, z, state.h, state.c)
         a = to_discrete(linear_actions(theta.expand(N, -1), x))  # (N,)
         if explore > 0:

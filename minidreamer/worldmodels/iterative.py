@@ -134,12 +134,13 @@ def all_episodes(out: str, rounds: int) -> tuple[dict, dict]:
 
 
 def iterate(run: W.WorldModelsRun, out: str, vae: VAE, config: ControllerConfig,
-            seed: int = 0, progress: bool = True) -> list[dict]:
+            seed: int = 0, progress: bool = True, workers=None) -> list[dict]:
     """Rounds 1..``run.rounds`` on top of the one-shot run in ``out``; one result per round.
 
     Needs ``out``'s M and its controller for ``config`` (``evolve_and_score``). Each result is
     ``evolve_and_score``'s for that round's C, plus ``played``: the lengths of the episodes the
-    previous C played to make the round's data, and ``rnn``: the round's M.
+    previous C played to make the round's data, and ``rnn``: the round's M. ``workers``: as
+    ``evolve_and_score``'s (the rounds' own play, with exploration, runs here).
 
     Introduced in: notebooks/01_world_models.ipynb
     """
@@ -165,7 +166,7 @@ def iterate(run: W.WorldModelsRun, out: str, vae: VAE, config: ControllerConfig,
         longer = dataclasses.replace(run, rnn_steps=(k + 1) * run.rnn_steps)
         rnn, _ = W.train_mdnrnn(longer, folder, data, latents, seed + k, progress)
         result = W.evolve_and_score(run, folder, vae, rnn, W.start_states(data, latents),
-                                    config, seed, progress)
+                                    config, seed, progress, workers)
         played = W.load_rollouts(folder, keys=())["lengths"]
         results.append({**result, "played": played, "rnn": rnn})
         params, previous = result["params"], folder

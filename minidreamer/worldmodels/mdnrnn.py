@@ -191,11 +191,23 @@ def mdnrnn_loss(model: MDNRNN, z: torch.Tensor, action: torch.Tensor, done: torc
     return MDNRNNLoss(z_nll + done_loss, z_nll.detach(), done_loss.detach())
 
 
-def sample_mdn(out: MDNOutput, temperature: float,
-               generator: torch.Generator | None = None) -> torch.Tensor:
+def mdn_noise(n: int, z_size: int, mixtures: int,
+              generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The random numbers ``sample_mdn`` uses for ``n`` rows: uniforms ``(n, Z, K)`` that pick
+    the components, standard normals ``(n, Z)`` that sample them.
+
+    Introduced in: notebooks/01_world_models.ipynb
+    """
+    return (torch.rand((n, z_size, mixtures), generator=generator),
+            torch.randn((n, z_size), generator=generator))
+
+
+def sample_mdn(out: MDNOutput, temperature: float, generator: torch.Generator | None = None,
+               noise: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
     """Draw z_{t+1} at temperature tau: pick a component per dimension, then sample it.
 
-    tau = 0 gives the most likely component's mean, with no noise.
+    tau = 0 gives the most likely component's mean, with no noise. ``noise``: ``mdn_noise``'s
+    numbers for these rows, drawn beforehand (else drawn here from ``generator``).
 
     Shapes: ``out`` with leading shape ``(...,)`` -> ``(..., Z)``.
 
@@ -206,11 +218,13 @@ def sample_mdn(out: MDNOutput, temperature: float,
     if temperature == 0:
         k = out.logmix.argmax(-1, keepdim=True)  # (..., Z, 1)
         return out.mean.gather(-1, k)[..., 0]
+    if noise is None:
+        noise = (torch.rand(out.logmix.shape, generator=generator, device=out.logmix.device),
+                 torch.randn(out.mean.shape[:-1], generator=generator, device=out.mean.device))
+    u, eps = noise
     # [WM Sec. 4.4] pi <- softmax(log pi / tau); Gumbel-max draws k ~ pi in one batched op
-    u = torch.rand(out.logmix.shape, generator=generator, device=out.logmix.device)
     gumbel = -torch.log((-torch.log(u.clamp(min=1e-20))).clamp(min=1e-20))  # -log(-log u)
     k = (out.logmix / temperature + gumbel).argmax(-1, keepdim=True)  # (..., Z, 1)
     mean, logstd = out.mean.gather(-1, k)[..., 0], out.logstd.gather(-1, k)[..., 0]
-    eps = torch.randn(mean.shape, generator=generator, device=mean.device)
     # sigma <- sigma * sqrt(tau)
     return mean + torch.exp(logstd) * math.sqrt(temperature) * eps

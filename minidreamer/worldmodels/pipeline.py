@@ -26,12 +26,14 @@ Introduced in: notebooks/01_world_models.ipynb
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import time
 
 import numpy as np
 import torch
 
+from minidreamer.worldmodels import workers as spread
 from minidreamer.worldmodels.controller import ControllerConfig, evolve, input_size
 from minidreamer.worldmodels.dream import dream_returns, one_hot, play_real
 from minidreamer.worldmodels.files import checked_checkpoint, fit
@@ -174,13 +176,17 @@ def train_mdnrnn(run: WorldModelsRun, out: str, data: dict, latents: dict, seed:
 
 def score_real(run: WorldModelsRun, vae: VAE, rnn: MDNRNN, config: ControllerConfig,
                params: np.ndarray, episodes: int, seed: int = 0, envs: int = 8,
-               progress: bool = True) -> np.ndarray:
+               progress: bool = True, workers=None) -> np.ndarray:
     """Real-game returns of controller ``params``, ``envs`` games at a time (``play_real``).
 
-    Episode i is seeded ``seed + i``.
+    Episode i is seeded ``seed + i``. ``workers`` (``workers.Workers`` or ``RankWorkers``):
+    the episodes split among them, the same returns.
 
     Introduced in: notebooks/01_world_models.ipynb
     """
+    if workers is not None and workers.count > 1:
+        return spread.score_real(functools.partial(make_game, run), vae, rnn, config, params,
+                                 episodes, seed, envs, workers)
     return play_real(lambda: make_game(run), vae, rnn, config, params, episodes, seed, envs,
                      progress=progress)[0]
 
@@ -205,11 +211,14 @@ def controller_tag(config: ControllerConfig) -> str:
 
 def evolve_and_score(run: WorldModelsRun, out: str, vae: VAE, rnn: MDNRNN,
                      starts: tuple[torch.Tensor, torch.Tensor], config: ControllerConfig,
-                     seed: int = 0, progress: bool = True) -> dict:
+                     seed: int = 0, progress: bool = True, workers=None) -> dict:
     """Stages 5 and 6 for one controller config: evolve in the dream, then play the real game.
 
     Returns (and caches in ``controller_<tag>.npz``) the params, the CMA-ES history, 100 dream
     returns at the training temperature, the real returns and the wall time of each part.
+    ``workers`` (``workers.Workers``: processes here, or ``RankWorkers``: torchrun's ranks):
+    each generation's candidates and the real episodes split among them, with the results one
+    process gets.
 
     Introduced in: notebooks/01_world_models.ipynb
     """
@@ -218,13 +227,13 @@ def evolve_and_score(run: WorldModelsRun, out: str, vae: VAE, rnn: MDNRNN,
         return dict(np.load(path))
     config = dataclasses.replace(config, max_steps=run.max_steps)
     generations = path.replace(".npz", ".generations.npz")  # a stopped CMA-ES resumes from it
-    ev = evolve(lambda p, n, s: dream_returns(rnn, config, p, n, starts, s).mean(1),
+    ev = evolve(spread.dream_fitness(rnn, config, starts, workers),  # workers: candidates split
                 input_size(config, run.vae.z_size, run.rnn.hidden) + 1, config, seed, progress,
                 resume=generations)
     t1 = time.time()  # evolve_s: the time of every generation, a stopped run's included
     dream = dream_returns(rnn, config, ev.params[None], run.eval_episodes, starts, seed + 7)[0]
     real = score_real(run, vae, rnn, config, ev.params, run.eval_episodes, 10_000 + seed,
-                      progress=progress)
+                      progress=progress, workers=workers)
     keys = ("generation", "best", "mean", "worst", "sigma")
     result = {"params": ev.params, "dream": dream, "real": real,
               "history": np.array([[h[k] for k in keys] for h in ev.history]),
