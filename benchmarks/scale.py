@@ -1,7 +1,8 @@
-"""Data-parallel training on one machine: env steps/s and updates/s with 1 rank and with 2.
+"""Several processes on one machine: Dreamer's env steps/s and updates/s with 1 rank and 2,
+and World Models' CMA-ES candidates scored per minute with 1 worker and 2.
 
     python benchmarks/scale.py [--env minidreamer/Catch-v0] [--preset small] [--seconds 20]
-                               [--table data/scale_cpu.csv]
+                               [--generations 3] [--table data/scale_cpu.csv]
 
 Each configuration runs in fresh processes (``torch.multiprocessing``, a gloo group, the same
 code path as ``torchrun -m minidreamer train``): every rank builds the preset's agent, fills its
@@ -15,9 +16,13 @@ for the whole run: env steps of all ranks together, and updates of N x B x T rep
 (so 2 ranks at the same updates/s replay twice as much). The ratio column is against 1 rank, in
 the same run of this script, so the machine's speed cancels.
 
+World Models: one CMA-ES generation of the preset's controller (its population and dreams) in
+the dream of the shipped V and M (``data/worldmodels_long``), scored by ``dream_fitness`` with
+``Workers(1)`` and ``Workers(2)`` (processes of one thread; the same scores, a test checks).
+
 What a 2-core CPU can show: the cost of the all-reduce and of a process per core against two
 threads in one process. What it cannot: scaling to more devices, where each rank brings its own
-cores or GPU; ``docs/scaling.md`` has the recipe for that. No timing is asserted anywhere.
+cores or GPU; ``docs/studies/scaling.md`` has the recipe for that. No timing is asserted anywhere.
 """
 
 import argparse
@@ -81,12 +86,36 @@ def measure(world: int, args) -> dict:
     return queue.get()
 
 
+def candidates_per_minute(workers: int, generations: int) -> float:
+    """CMA-ES candidates scored per minute in the shipped dream, with ``workers`` processes."""
+    from minidreamer import presets
+    from minidreamer.worldmodels.files import load_shipped
+    from minidreamer.worldmodels.workers import Workers, dream_fitness
+
+    run = presets.load_preset("long").worldmodels  # the shipped pair's sizes
+    _, rnn, starts = load_shipped(run, "data/worldmodels_long", "see data/README.md")
+    config = presets.load_preset("small").worldmodels.controller
+    size = starts[0].shape[1] + 2 * run.rnn.hidden + 1
+    params = np.random.default_rng(0).normal(0, 0.1, (generations, config.popsize, size))
+    torch.set_num_threads(1)
+    with Workers(workers) as pool:
+        fitness = dream_fitness(rnn, config, starts, pool)
+        fitness(params[0][:workers], 1, 0)  # the workers start and import before the clock
+        t0 = time.perf_counter()
+        for g in range(generations):
+            fitness(params[g], config.dreams, g)
+        seconds = time.perf_counter() - t0
+    return generations * config.popsize * 60 / seconds
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--env", default="minidreamer/Catch-v0")
     parser.add_argument("--preset", default="small")
     parser.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--seconds", type=float, default=20.0, help="per measurement")
+    parser.add_argument("--generations", type=int, default=3, help="World Models: generations "
+                        "timed per worker count (0: skip)")
     parser.add_argument("--table", default=None, help="also write the rows to this CSV")
     args = parser.parse_args()
     cores = os.cpu_count() or 1
@@ -99,9 +128,19 @@ def main():
                      **{k: round(v, 2) for k, v in result.items()},
                      **{f"{k}_ratio": round(v / base[k], 3) for k, v in result.items()}})
         print(rows[-1], flush=True)
+    base = None
+    for workers in args.ranks if args.generations else []:
+        rate = candidates_per_minute(workers, args.generations)
+        base = base or rate
+        rows.append({"env": "World Models dream (shipped V, M)", "preset": "small", "ranks":
+                     workers, "threads_per_rank": 1, "candidates_per_min": round(rate, 1),
+                     "candidates_per_min_ratio": round(rate / base, 3)})
+        print(rows[-1], flush=True)
     if args.table:
         from minidreamer.studies.tables import write_csv
-        write_csv(args.table, rows, "python " + " ".join(["benchmarks/scale.py", *sys.argv[1:]]))
+        fields = list(dict.fromkeys(k for row in rows for k in row))
+        write_csv(args.table, [{k: row.get(k, "") for k in fields} for row in rows],
+                  " ".join(["python benchmarks/scale.py", *sys.argv[1:]]), fields)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ through a ``gloo`` group). A CUDA rank uses the GPU ``LOCAL_RANK``.
 
 This is the recipe of PyTorch's DistributedDataParallel with the all-reduce written out, so that
 the update code stays the same function with or without ranks [DDP]; how to scale the batch and
-the learning rate with N is in ``docs/scaling.md``.
+the learning rate with N is in ``docs/studies/scaling.md``.
 
 References:
     [DDP] Li et al., "PyTorch Distributed: Experiences on Accelerating Data Parallel Training",

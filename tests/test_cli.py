@@ -45,6 +45,11 @@ def test_bad_input_is_named(tmp_path, capsys):
         main(["eval", "--checkpoint", str(tmp_path / "missing.pt")])
     assert run(["eval", "--checkpoint", str(tmp_path / "missing.pt")]) == 2  # the shell's view
     assert "error: no checkpoint" in capsys.readouterr().err
+    (tmp_path / "notes.txt").write_text("mine")  # --out naming a file: refused by name, kept
+    out = str(tmp_path / "notes.txt")
+    assert run(["train", "--env", "minidreamer/Catch-v0", "--preset", "tiny", "--out", out]) == 2
+    assert f"{out!r} is a file, not a run folder" in capsys.readouterr().err
+    assert (tmp_path / "notes.txt").read_text() == "mine"
 
 
 def test_worldmodels_command_writes_the_temperature_table(tmp_path, capsys):
@@ -76,6 +81,8 @@ def test_worldmodels_bad_flags_are_named(tmp_path):
     with pytest.raises(ValueError, match="rounds must be an int >= 0, got -2"):
         main(["worldmodels", "--preset", "tiny", "--out", out + "-r", "--rounds", "-2"])
     assert not os.path.exists(out + "-r")  # refused before any stage ran
+    with pytest.raises(ValueError, match="workers=0: a positive number"):
+        main(["worldmodels", "--preset", "tiny", "--out", out, "--workers", "0"])
 
 
 def test_blackouts_command_trains_each_strategy_and_writes_its_table(tmp_path, capsys):

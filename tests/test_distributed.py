@@ -17,6 +17,7 @@ import torch
 import torch.multiprocessing as mp
 
 from minidreamer import distributed
+from minidreamer.dreamer.returns import ReturnNorm
 from minidreamer.envs.make import make_env
 from minidreamer.run_folder import setup_run
 from minidreamer.training.collect import collect
@@ -72,27 +73,35 @@ def _batches(k=3, B=4, T=8):
                    if k not in ("stream", "start")} for _ in range(2)) for _ in range(k)]
 
 
-def _rank_updates(rank, out_path, k):
+def _rank_updates(rank, out_path):
     from minidreamer.training.parallel import share_agent
 
     _no_noise()
-    _, agent, _ = _agent(seed=rank if k > 1 else 0)  # rank 1's own init is replaced by rank 0's
-    share_agent(agent)
-    for pair in _batches()[:k]:
-        agent.train_step(pair[rank])
-    grads = {n: p.grad.clone() for n, p in agent.named_parameters() if p.grad is not None}
-    torch.save({"params": agent.state_dict(), "grads": grads}, f"{out_path}.{rank}")
+    for k, init in ((3, rank), (1, 0)):  # rank 1's own init is replaced by rank 0's
+        _, agent, _ = _agent(seed=init)
+        share_agent(agent)
+        for pair in _batches()[:k]:
+            agent.train_step(pair[rank])
+        grads = {n: p.grad.clone() for n, p in agent.named_parameters() if p.grad is not None}
+        torch.save({"params": agent.state_dict(), "grads": grads}, f"{out_path}.{k}.{rank}")
+    norm = ReturnNorm(decay=0.0)  # the percentile range of this batch alone
+    norm.update(_returns()[rank])
+    torch.save(norm.range, f"{out_path}.norm.{rank}")
+
+
+def _returns():
+    """Two ranks' returns, far apart: the percentiles of their union are those of neither."""
+    return torch.linspace(0, 1, 40), torch.linspace(0, 50, 40) ** 2
 
 
 def test_ranks_stay_identical_and_match_the_union_batch(tmp_path, monkeypatch):
-    # k updates on different batches: the two ranks end with the same parameters, bit for bit
-    run_ranks(_rank_updates, str(tmp_path / "k"), 3)
-    a, b = (torch.load(tmp_path / f"k.{r}", weights_only=True)["params"] for r in (0, 1))
+    run_ranks(_rank_updates, str(tmp_path / "u"))
+    # 3 updates on different batches: the two ranks end with the same parameters, bit for bit
+    a, b = (torch.load(tmp_path / f"u.3.{r}", weights_only=True)["params"] for r in (0, 1))
     assert a.keys() == b.keys()
     assert all(torch.equal(a[n], b[n]) for n in a), "the ranks' parameters differ"
     # one two-rank update on (b1, b2) against one process's update on their union
-    run_ranks(_rank_updates, str(tmp_path / "one"), 1)
-    two = torch.load(tmp_path / "one.0", weights_only=True)
+    two = torch.load(tmp_path / "u.1.0", weights_only=True)
     monkeypatch.setenv("MINIDREAMER_PRECISION", "float32")
     monkeypatch.setattr(torch, "rand_like", lambda x, **kw: torch.full_like(x, 0.5, **kw))
     _, agent, _ = _agent()
@@ -108,6 +117,11 @@ def test_ranks_stay_identical_and_match_the_union_batch(tmp_path, monkeypatch):
     # Adam's first step moves a weight by lr * g / (|g| + eps): about lr where g is well above
     # eps, so a gradient equal to 1e-4 relative moves it the same; lr is 1e-4..3e-4 here
     assert worst < 1e-6, f"parameters differ by up to {worst:.2e} after one update"
+    # the return normaliser's scale: the percentiles of both ranks' returns, on each rank
+    union = ReturnNorm(decay=0.0)
+    union.update(torch.cat(_returns()))
+    for r in (0, 1):
+        assert torch.load(tmp_path / f"u.norm.{r}", weights_only=True) == union.range
 
 
 def _rank_trains(rank, out_dir, steps, log):

@@ -141,14 +141,15 @@ def command(args) -> dict:
 
     Introduced in: notebooks/01_world_models.ipynb
     """
+    count = 1 if args.workers is None else args.workers
     distributed.init("cpu")  # under torchrun: the ranks score candidates; rank 0 runs the rest
     if distributed.world() > 1:
-        if (args.workers or 1) > 1:
+        if count != 1:
             raise ValueError(f"--workers {args.workers} under torchrun: the ranks are the "
                              f"workers; start one process per core with --nproc-per-node")
         if distributed.rank() > 0:
             serve()
             return {"rank": distributed.rank(), "served": True}
-    with RankWorkers() if distributed.world() > 1 else Workers(args.workers or 1) as workers:
+    with RankWorkers() if distributed.world() > 1 else Workers(count) as workers:
         rows, command, table = from_args(args, workers)
     return write_table(table, rows, command)

@@ -98,8 +98,9 @@ def check_ranks(saved: int, out_dir: str) -> None:
 
 
 def share_agent(agent) -> None:
-    """Rank 0's weights, buffers and optimiser states on every rank (a fresh run's too), and
-    each rank's own stream of random draws from here on.
+    """Rank 0's weights, buffers, optimiser states and precision on every rank (a fresh run's
+    too: ``auto`` precision is measured per process, and could differ), and each rank's own
+    stream of random draws from here on.
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
@@ -109,5 +110,6 @@ def share_agent(agent) -> None:
     ac = agent.actor_critic
     for opt in (agent.wm_opt, ac.actor_opt, ac.critic_opt):
         opt.load_state_dict(distributed.share(opt.state_dict()))
+    agent.dtype = distributed.share(agent.dtype)
     agent.reset_state()
     torch.manual_seed(torch.initial_seed() + distributed.rank() * RANK_SEED)

@@ -270,9 +270,9 @@ def play_real(make_game, vae: VAE, rnn: MDNRNN, config: ControllerConfig, params
     bar = tqdm(total=episodes, desc="real game", disable=not progress, leave=False)
     while any(e is not None for e in episode_of):
         mu, logvar = vae.encode(torch.from_numpy(frames))
-        eps = torch.stack([torch.randn(mu.shape[1:], generator=noise[e]) if e is not None else
-                           torch.zeros(mu.shape[1:]) for e in episode_of])
-        z = mu + torch.exp(0.5 * logvar) * eps  # (N, Z): sample_latent with each game's noise
+        draw = torch.stack([torch.randn(mu.shape[1:], generator=noise[e]) if e is not None else
+                            torch.zeros(mu.shape[1:]) for e in episode_of])
+        z = mu + torch.exp(0.5 * logvar) * draw  # (N, Z): sample_latent, each game's own noise
         x = controller_inputs(config, z, state.h, state.c)
         a = to_discrete(linear_actions(theta.expand(N, -1), x))  # (N,)
         if explore > 0:
