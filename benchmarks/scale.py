@@ -1,8 +1,8 @@
 """Several processes on one machine: Dreamer's env steps/s and updates/s with 1 rank and 2,
 and World Models' CMA-ES candidates scored per minute with 1 worker and 2.
 
-    python benchmarks/scale.py [--env minidreamer/Catch-v0] [--preset small] [--seconds 20]
-                               [--generations 3] [--table data/scale_cpu.csv]
+    python benchmarks/scale.py [--env minidreamer/Catch-v0] [--preset small] [--seconds 10]
+                               [--generations 2] [--repeats 3] [--table data/scale_cpu.csv]
 
 Each configuration runs in fresh processes (``torch.multiprocessing``, a gloo group, the same
 code path as ``torchrun -m minidreamer train``): every rank builds the preset's agent, fills its
@@ -18,7 +18,8 @@ the same run of this script, so the machine's speed cancels.
 
 World Models: one CMA-ES generation of the preset's controller (its population and dreams) in
 the dream of the shipped V and M (``data/worldmodels_long``), scored by ``dream_fitness`` with
-``Workers(1)`` and ``Workers(2)`` (processes of one thread; the same scores, a test checks).
+``Workers(1)`` (this process, all cores as threads) and ``Workers(2)`` (two processes of one
+thread; the same scores, a test checks).
 
 What a 2-core CPU can show: the cost of the all-reduce and of a process per core against two
 threads in one process. What it cannot: scaling to more devices, where each rank brings its own
@@ -97,7 +98,7 @@ def candidates_per_minute(workers: int, generations: int) -> float:
     config = presets.load_preset("small").worldmodels.controller
     size = starts[0].shape[1] + 2 * run.rnn.hidden + 1
     params = np.random.default_rng(0).normal(0, 0.1, (generations, config.popsize, size))
-    torch.set_num_threads(1)
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))  # 1 worker: all cores here
     with Workers(workers) as pool:
         fitness = dream_fitness(rnn, config, starts, pool)
         fitness(params[0][:workers], 1, 0)  # the workers start and import before the clock
@@ -113,27 +114,36 @@ def main():
     parser.add_argument("--env", default="minidreamer/Catch-v0")
     parser.add_argument("--preset", default="small")
     parser.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
-    parser.add_argument("--seconds", type=float, default=20.0, help="per measurement")
-    parser.add_argument("--generations", type=int, default=3, help="World Models: generations "
+    parser.add_argument("--seconds", type=float, default=10.0, help="per measurement")
+    parser.add_argument("--generations", type=int, default=2, help="World Models: generations "
                         "timed per worker count (0: skip)")
+    parser.add_argument("--repeats", type=int, default=3, help="measurements of each "
+                        "configuration, alternating; the median is reported (default 3)")
     parser.add_argument("--table", default=None, help="also write the rows to this CSV")
     args = parser.parse_args()
     cores = os.cpu_count() or 1
-    rows, base = [], None
-    for world in args.ranks:
-        result = measure(world, args)
+    rows = []
+    # each configuration measured args.repeats times, the configurations alternating, so that a
+    # slow spell of the machine falls on all of them alike; the median of each is reported
+    runs = [[measure(world, args) for world in args.ranks] for _ in range(args.repeats)]
+    base = None
+    for i, world in enumerate(args.ranks):
+        result = {k: float(np.median([r[i][k] for r in runs])) for k in runs[0][i]}
         base = base or result
         rows.append({"env": args.env, "preset": args.preset, "ranks": world,
-                     "threads_per_rank": max(1, cores // world),
+                     "threads_per_rank": max(1, cores // world), "repeats": args.repeats,
                      **{k: round(v, 2) for k, v in result.items()},
                      **{f"{k}_ratio": round(v / base[k], 3) for k, v in result.items()}})
         print(rows[-1], flush=True)
+    rates = [[candidates_per_minute(w, args.generations) for w in args.ranks]
+             for _ in range(args.repeats if args.generations else 0)]
     base = None
-    for workers in args.ranks if args.generations else []:
-        rate = candidates_per_minute(workers, args.generations)
+    for i, workers in enumerate(args.ranks if args.generations else []):
+        rate = float(np.median([r[i] for r in rates]))
         base = base or rate
         rows.append({"env": "World Models dream (shipped V, M)", "preset": "small", "ranks":
-                     workers, "threads_per_rank": 1, "candidates_per_min": round(rate, 1),
+                     workers, "threads_per_rank": max(1, cores // workers),
+                     "repeats": args.repeats, "candidates_per_min": round(rate, 1),
                      "candidates_per_min_ratio": round(rate / base, 3)})
         print(rows[-1], flush=True)
     if args.table:

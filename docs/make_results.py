@@ -43,6 +43,12 @@ DESCRIPTIONS = {
     "prior_heads_probes_small": "The reward and continue heads also trained on the prior's "
     "features (`world_model.prior_heads=1`) on the memory task: the world model alone and the "
     "whole agent, both cores.",
+    "ranks_catch_small": "Catch under `small` trained data-parallel on two ranks (`torchrun "
+    "--nproc-per-node 2`), 6000 env steps per rank, three seeds, scored over 100 sampled and 100 "
+    "greedy episodes.",
+    "scale_cpu": "Throughput with one process and with two on one machine "
+    "(`benchmarks/scale.py`): the small Catch agent's env steps and updates per second with one "
+    "rank and two, and CMA-ES candidates scored per minute with one worker and two.",
     "suite_baselines_small": "Stable-Baselines3's model-free agents (DQN, SAC, or a recurrent "
     "PPO for the memory task; rl-baselines3-zoo's settings) on the suite's envs at the suite's "
     "env steps and seeds, 100 sampled and 100 greedy episodes a row.",

@@ -50,11 +50,12 @@ def launched() -> bool:
     return int(os.environ.get("WORLD_SIZE", "1")) > 1
 
 
-def init(device: str | torch.device | None = None) -> tuple[int, int]:
+def init(device: str | torch.device | None = None, wait_hours: float = 2.0) -> tuple[int, int]:
     """Join the launcher's process group, once; ``(rank, world size)``, ``(0, 1)`` without one.
 
     The backend: ``nccl`` where the device is CUDA (each rank on the GPU ``LOCAL_RANK``),
-    ``gloo`` on the CPU.
+    ``gloo`` on the CPU. ``wait_hours``: how long a rank waits for the others at a collective
+    before it gives up (rank 0 evaluates and writes checkpoints, or trains V and M, meanwhile).
 
     Introduced in: notebooks/03_dreamer.ipynb
     """
@@ -66,8 +67,8 @@ def init(device: str | torch.device | None = None) -> tuple[int, int]:
         cuda = cuda == "cuda"
         if cuda:
             torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
-        # long timeout: rank 0 evaluates and writes checkpoints while the others wait for it
-        dist.init_process_group("nccl" if cuda else "gloo", timeout=datetime.timedelta(hours=2))
+        dist.init_process_group("nccl" if cuda else "gloo",
+                                timeout=datetime.timedelta(hours=wait_hours))
         _CPU_GROUP = dist.new_group(backend="gloo") if cuda else None
     return dist.get_rank(), dist.get_world_size()
 

@@ -8,8 +8,10 @@ resumes (with the same number of ranks; another is refused).
 
 import json
 import os
+import signal
 import socket
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -124,7 +126,7 @@ def test_ranks_stay_identical_and_match_the_union_batch(tmp_path, monkeypatch):
         assert torch.load(tmp_path / f"u.norm.{r}", weights_only=True) == union.range
 
 
-def _rank_trains(rank, out_dir, steps, log):
+def _rank_trains(rank, out_dir, steps, log, kill_after=None):
     written = []
     if rank == 1:  # every file rank 1 opens for writing, creates, renames or removes in out_dir
         def audit(event, args):
@@ -134,28 +136,33 @@ def _rank_trains(rank, out_dir, steps, log):
                 written.append((event, str(args[0])))
         sys.addaudithook(audit)
     _, agent, run = setup_run(ENV, "tiny", device="cpu", steps=steps)
+    if kill_after is not None and rank == 1:  # `kill` of one rank, in the middle of training
+        threading.Timer(kill_after, os.kill, (os.getpid(), signal.SIGTERM)).start()
     summary = train_agent(agent, run, out_dir, progress=False)
     with open(f"{log}.{rank}", "w") as f:
         json.dump({"summary": summary, "written": written}, f)
 
 
-def test_rank_zero_alone_writes_the_folder_and_the_run_resumes(tmp_path):
+def test_sigterm_on_one_rank_stops_all_rank_zero_writes_and_the_run_resumes(tmp_path):
     out, log = str(tmp_path / "run"), str(tmp_path / "log")
-    run_ranks(_rank_trains, out, 120, log)
+    run_ranks(_rank_trains, out, 10**6, log, 4.0)
     ranks = [json.load(open(f"{log}.{r}")) for r in (0, 1)]
-    assert ranks[0]["summary"]["steps"] == ranks[1]["summary"]["steps"] == 120
+    stopped = ranks[0]["summary"]["steps"]
+    assert ranks[0]["summary"]["interrupted"] and ranks[1]["summary"]["interrupted"]
+    assert 0 < stopped == ranks[1]["summary"]["steps"] < 10**6  # both at the same step
     assert ranks[1]["written"] == [], f"rank 1 wrote into the run folder: {ranks[1]['written']}"
     assert sorted(os.listdir(out)) == ["checkpoint.pt", "metrics.csv", "replay.npz",
                                        "replay.rank1.npz"]
     first = read_metrics(out)
-    run_ranks(_rank_trains, out, 240, log)  # the same folder, a larger budget: it goes on
+    run_ranks(_rank_trains, out, stopped + 120, log)  # the same folder: it goes on from there
     summary = json.load(open(f"{log}.0"))["summary"]
-    assert summary["steps"] == 240 and summary["updates"] > ranks[0]["summary"]["updates"]
+    assert summary["steps"] == stopped + 120 and not summary["interrupted"]
+    assert summary["updates"] > ranks[0]["summary"]["updates"]
     after = read_metrics(out)
     assert after["step"][: len(first["step"])].tolist() == first["step"].tolist()
-    assert after["step"][-1] == 240
+    assert after["step"][-1] == stopped + 120
     # one process cannot take over a two-rank run: its replays are one per rank
-    _, agent, run = setup_run(ENV, "tiny", device="cpu", steps=360)
+    _, agent, run = setup_run(ENV, "tiny", device="cpu", steps=stopped + 240)
     with pytest.raises(ValueError, match="trained with 2 rank"):
         train_agent(agent, run, out, progress=False)
 

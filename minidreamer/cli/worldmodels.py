@@ -142,7 +142,9 @@ def command(args) -> dict:
     Introduced in: notebooks/01_world_models.ipynb
     """
     count = 1 if args.workers is None else args.workers
-    distributed.init("cpu")  # under torchrun: the ranks score candidates; rank 0 runs the rest
+    # under torchrun the ranks score candidates and rank 0 runs the rest: the others wait while it
+    # collects and trains V and M, days at the paper's sizes
+    distributed.init("cpu", wait_hours=24 * 7)
     if distributed.world() > 1:
         if count != 1:
             raise ValueError(f"--workers {args.workers} under torchrun: the ranks are the "
