@@ -58,7 +58,7 @@ DESCRIPTIONS = {
     "suite_prior_heads0_small": "The suite of the default agent before `prior_heads = 1` became "
     "its default: six envs, three to five seeds.",
     "suite_small": "The suite of the default agent: six envs it was not tuned for and three of "
-    "the wider suite (MountainCar, CueRecall, GoalGrid), one to five seeds, 100 sampled and 100 "
+    "the wider suite (MountainCar, CueRecall, GoalGrid), three to five seeds, 100 sampled and 100 "
     "greedy episodes a row.",
     "transformer_long_memory_small": "The world model alone on occluded Catch with longer hidden "
     "spans (memory 15 and 31): the ball's column read from h at every hidden step, GRU against "
