@@ -31,6 +31,7 @@ from minidreamer.dreamer.planner import PlannerConfig
 from minidreamer.dreamer.rssm import RSSMConfig
 from minidreamer.dreamer.world_model import WorldModelConfig
 from minidreamer.envs.blackout import GrowingBlackout
+from minidreamer.explore.ensemble import ExploreConfig
 from minidreamer.training.run_config import RunConfig
 from minidreamer.transformer.core import TransformerConfig
 from minidreamer.worldmodels.controller import ControllerConfig
@@ -115,6 +116,25 @@ class PacmanRun:
 
 
 @dataclasses.dataclass(frozen=True)
+class ExploreRun:
+    """Notebook 07: deployments of reward-free exploration in ``FourRooms-v0``, then zero-shot.
+
+    Introduced in: notebooks/07_explore.ipynb
+    """
+
+    agent: AgentConfig  # the world model's sizes (its own actor-critic is unused)
+    explore: ExploreConfig  # the ensemble and the population (CASCADE's N and alpha)
+    deployments: int  # D
+    steps: int  # reward-free env steps per deployment, all explorers together
+    updates: int  # offline updates (world model, ensemble, explorers) after each deployment
+    task_updates: int  # updates of each task's reward head and actor-critic, zero-shot
+    batch_size: int  # B, every update
+    seq_len: int  # T, every update
+    eval_episodes: int  # real episodes scoring each task's zero-shot actor
+    heldout_length: int  # steps of each held-out trajectory (one from every free cell)
+
+
+@dataclasses.dataclass(frozen=True)
 class Preset:
     """Sizes and budgets shared by the notebooks.
 
@@ -131,6 +151,7 @@ class Preset:
     dreamer: dict  # env id (or "family/*") -> DreamerRun: notebook 03 and the CLI
     transformer: TransformerRun  # notebook 04
     pacman: PacmanRun  # notebook 05
+    explore: ExploreRun  # notebook 07
 
     def dreamer_for(self, env_id: str) -> tuple[AgentConfig, RunConfig]:
         """The agent and run configs for ``env_id``: its own entry, else its family's, else the
@@ -195,9 +216,13 @@ def tiny() -> Preset:
                                                          max_length=3), eval_episodes=4)
     pacman = PacmanRun(eval_episodes=2, play_steps=12, ablation_steps=40, ablation_prefill=20,
                        ablation_eval_every=20, ablation_episodes=1)
+    explore = ExploreRun(agent, ExploreConfig(members=2, units=16, layers=1, population=2,
+                                              cascade=0.1, neighbours=2, samples=2),
+                         deployments=2, steps=40, updates=2, task_updates=2, batch_size=4,
+                         seq_len=8, eval_episodes=1, heldout_length=3)
     return Preset("tiny", image_size=16, atari_size=64, baseline_episodes=5,
                   atari_baseline_episodes=1, worldmodels=worldmodels, planning=planning,
-                  dreamer=dreamer, transformer=transformer, pacman=pacman)
+                  dreamer=dreamer, transformer=transformer, pacman=pacman, explore=explore)
 
 
 def small() -> Preset:
@@ -239,7 +264,13 @@ def small() -> Preset:
         0.1, warmup_steps=500, steps_per_frame=100, max_length=8), eval_episodes=100)
     pacman = PacmanRun(eval_episodes=100, play_steps=160, ablation_steps=7000,
                        ablation_prefill=2000, ablation_eval_every=2000, ablation_episodes=10)
-    return Preset("small", 32, 64, 1000, 100, worldmodels, planning, dreamer, transformer, pacman)
+    # [CASCADE]'s population of 10 and alpha 0.1 (its README's example) at a population of 4
+    explore = ExploreRun(agent, ExploreConfig(members=5, units=128, layers=2, population=4,
+                                              cascade=0.1), deployments=3, steps=1000,
+                         updates=300, task_updates=300, batch_size=16, seq_len=16,
+                         eval_episodes=10, heldout_length=8)
+    return Preset("small", 32, 64, 1000, 100, worldmodels, planning, dreamer, transformer, pacman,
+                  explore)
 
 
 def paper() -> Preset:
@@ -276,9 +307,13 @@ def paper() -> Preset:
     # [Pacman]'s ablations at the Atari 100k budget, each scored over 100 episodes.
     pacman = PacmanRun(eval_episodes=100, play_steps=400, ablation_steps=100_000,
                        ablation_prefill=5000, ablation_eval_every=10_000, ablation_episodes=100)
+    # [CASCADE]: 10 explorers, alpha 0.1; [P2E code]: 10 members of 4 x 400
+    explore = ExploreRun(AgentConfig(), ExploreConfig(population=10, cascade=0.1),
+                         deployments=5, steps=10_000, updates=5000, task_updates=5000,
+                         batch_size=16, seq_len=64, eval_episodes=100, heldout_length=16)
     return Preset("paper", image_size=64, atari_size=64, baseline_episodes=1000,
                   atari_baseline_episodes=100, worldmodels=worldmodels, planning=planning,
-                  dreamer=dreamer, transformer=transformer, pacman=pacman)
+                  dreamer=dreamer, transformer=transformer, pacman=pacman, explore=explore)
 
 
 def long() -> Preset:

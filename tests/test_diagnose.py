@@ -14,10 +14,13 @@ def stream(rewards, firsts):
             "is_terminal": np.zeros(n, bool)}
 
 
-def test_sign_accuracy_is_balanced_over_the_signs_present():
+def test_reward_accuracy_is_balanced_over_the_signs_and_needs_half_the_reward():
     target = np.array([1.0, 1.0, 1.0, -1.0])
     assert D.balanced_sign_accuracy(np.ones(4), target) == 0.5  # one sign for all: 0.5, not 0.75
-    assert D.balanced_sign_accuracy(target * 0.3, target) == 1.0
+    assert D.balanced_sign_accuracy(target * 0.6, target) == 1.0
+    # a little of every reward is a miss: 0.003 predicted for a reward of 0.6
+    assert D.balanced_sign_accuracy(np.full(3, 0.003), np.full(3, 0.6)) == 0.0
+    assert D.balanced_sign_accuracy(np.array([0.4, 0.2]), np.array([0.6, 0.6])) == 0.5
     assert D.balanced_sign_accuracy(np.array([1.0, -1.0, 1.0, 1.0]), target) == pytest.approx(
         (2 / 3 + 0) / 2)
     assert D.balanced_sign_accuracy(np.zeros(2), np.array([1.0, 1.0])) == 0.0
@@ -51,7 +54,7 @@ def test_diagnose_reads_a_trained_run_folder(tmp_path, capsys):
     table = str(tmp_path / "d.csv")
     assert main(["diagnose", out, "--table", table]) == 0
     printed = capsys.readouterr().out
-    assert "reward head, right sign on" in printed and "actor entropy" in printed
+    assert "reward head, right on" in printed and "actor entropy" in printed
     from minidreamer.studies.tables import read_csv
     (row,) = read_csv(table)
     assert row["env"] == "minidreamer/Catch-v0" and row["seed"] == "0"

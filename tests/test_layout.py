@@ -19,12 +19,13 @@ LEVELS = {
     "worldmodels": 3, "transformer": 3,  # the two generations that stand on blocks alone
     "dreamer": 4,  # the RSSM world model; its core may be the transformer
     "training": 5,  # replay and the loops
-    "presets": 6,  # sizes and budgets of every notebook
-    "run_folder": 7,
-    "studies": 8,  # the notebooks' larger experiments
-    "exercises": 8,  # the notebooks' self-check cells
-    "cli": 9,
-    "__main__": 10, "__init__": 10,  # python -m minidreamer; the public face
+    "explore": 6,  # reward-free exploration on the Dreamer's world model and actor-critic
+    "presets": 7,  # sizes and budgets of every notebook
+    "run_folder": 8,
+    "studies": 9,  # the notebooks' larger experiments
+    "exercises": 9,  # the notebooks' self-check cells
+    "cli": 10,
+    "__main__": 11, "__init__": 11,  # python -m minidreamer; the public face
 }
 
 

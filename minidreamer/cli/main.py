@@ -125,7 +125,7 @@ def diagnose_run(args) -> dict:
 COMMANDS = {"train": train, "eval": evaluate_run, "diagnose": diagnose_run,
             "worldmodels": worldmodels.command,
             "blackouts": studies.blackouts, "ablations": studies.ablations,
-            "suite": studies.suite, "baselines": studies.baselines}
+            "suite": studies.suite, "baselines": studies.baselines, "explore": studies.explore}
 
 
 def main(argv: list[str] | None = None) -> int:

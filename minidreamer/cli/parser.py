@@ -143,6 +143,17 @@ def build_parser() -> argparse.ArgumentParser:
     su.add_argument("--table", default=None, help="CSV of the results; rows already there are "
                     "kept (default: OUT/suite.csv)")
     su.add_argument("--set", nargs="+", default=[], metavar="PART.FIELD=VALUE", help=SET_HELP)
+    ex = sub.add_parser("explore", help="notebook 07's experiment: reward-free exploration "
+                        "(random, plan2explore, population, cascade) in FourRooms-v0 over "
+                        "deployments, each task scored zero-shot, beside a task-trained agent: "
+                        "one CSV row per method, seed, deployment and task")
+    add_preset(ex)
+    ex.add_argument("--out", required=True, help="folder of the task-trained reference's runs")
+    ex.add_argument("--methods", nargs="+", default=None, help="among random plan2explore "
+                    "population cascade task-trained (default: all)")
+    ex.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="(default: 0 1 2)")
+    ex.add_argument("--table", default=None, help="CSV of the results; rows already there are "
+                    "kept (default: OUT/explore.csv)")
     ba = sub.add_parser("baselines", help="a Stable-Baselines3 agent (DQN, SAC or recurrent "
                         "PPO, rl-baselines3-zoo's settings) on suite envs at the suite's steps: "
                         "one CSV row per env and seed (data/suite_baselines_small.csv); needs "

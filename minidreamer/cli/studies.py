@@ -47,6 +47,22 @@ def baselines(args) -> dict:
             "summary": summarise([r for r in rows if (r["algo"] == "random") == args.random])}
 
 
+def explore(args) -> dict:
+    """``python -m minidreamer explore``: ``studies.explore.run_explore``.
+
+    Introduced in: notebooks/07_explore.ipynb
+    """
+    from minidreamer.studies.explore import METHODS, run_explore
+
+    name = presets.load_preset(args.preset).name
+    methods, table = args.methods or list(METHODS), args.table or os.path.join(args.out,
+                                                                              "explore.csv")
+    command = (f"python -m minidreamer explore --preset {name} --out {args.out} --table {table}"
+               f" --methods {' '.join(methods)} --seeds {' '.join(map(str, args.seeds))}")
+    rows = run_explore(methods, args.seeds, name, args.out, table, command)
+    return {"table": table, "rows": len(rows)}
+
+
 def ablations(args) -> dict:
     """``python -m minidreamer ablations``: one run per variant, then a table row for each.
 

@@ -149,8 +149,9 @@ class Dreamer(torch.nn.Module):
         done = int(state["step"]) if "step" in state else 0
         group["lr"] = self.config.world_model.lr * min(1.0, (done + 1) / c.warmup)
 
-    def train_step(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
-        """One world-model update, then one actor-critic update from its posteriors.
+    def world_model_step(self, batch: dict[str, np.ndarray]):
+        """One world-model update; its loss terms, the posteriors ``(B, T, ...)`` and the
+        actor-critic's start states and continue flags (the posteriors flattened, detached).
 
         Raises FloatingPointError naming the term if a loss is not finite.
         """
@@ -167,9 +168,18 @@ class Dreamer(torch.nn.Module):
         torch.nn.utils.clip_grad_norm_(wm.parameters(), wm.config.grad_clip)
         self.warm_up_core()
         self.wm_opt.step()
-        start = post.map(lambda x: x.detach().flatten(0, 1))  # (B, T, ...) -> (B*T, ...)
+        post = post.map(lambda x: x.detach())
+        start = post.map(lambda x: x.flatten(0, 1))  # (B, T, ...) -> (B*T, ...)
         start_cont = 1.0 - data["is_terminal"].flatten().float()
-        ac = self.actor_critic.update(wm, start, start_cont, self.dtype)
+        return terms, post, start, start_cont
+
+    def train_step(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
+        """One world-model update, then one actor-critic update from its posteriors.
+
+        Raises FloatingPointError naming the term if a loss is not finite.
+        """
+        terms, post, start, start_cont = self.world_model_step(batch)
+        ac = self.actor_critic.update(self.world_model, start, start_cont, self.dtype)
         metrics = {**terms, **ac}
         bad = [k for k, v in ac.items() if not torch.isfinite(v)]
         if bad:

@@ -10,12 +10,12 @@ run folder without training anything more:
    or failing) rather than by the time limit. An agent whose replay holds no success has
    nothing to learn from; the cure is exploration or budget, not the model.
 2. **The reward head**: on the replay's rewarded steps, does the world model predict a reward of
-   the right sign, (a) with the frame in view (the posterior), and (b) one step ahead, from the
-   frames before and the action taken (the prior: what the actor's dreams use)? Right with the
-   frame but wrong ahead means the model cannot tell from the past which action pays: a memory
-   or a credit problem. Each sign's accuracy is averaged over positive and negative steps
-   separately, so a head that always says "0" or always "+" scores 0.5, not the share of the
-   commoner sign.
+   the right sign and at least half its size, (a) with the frame in view (the posterior), and
+   (b) one step ahead, from the frames before and the action taken (the prior: what the actor's
+   dreams use)? Right with the frame but wrong ahead means the model cannot tell from the past
+   which action pays: a memory or a credit problem. Each sign's accuracy is averaged over
+   positive and negative steps separately, so a head that always says "+" scores 0.5, not the
+   share of the commoner sign, and one that says "0" (or a tiny reward everywhere) scores 0.
 3. **The actor**: its entropy at the first and last evaluations, beside the entropy of the
    uniform policy (discrete actions). An entropy near zero before the first success is a policy
    that stopped exploring.
@@ -108,12 +108,15 @@ def rewarded_windows(streams, window: int, limit: int, rng) -> dict[str, np.ndar
 
 
 def balanced_sign_accuracy(predicted: np.ndarray, target: np.ndarray) -> float:
-    """Mean over the signs present in ``target`` of the share predicted with that sign.
+    """Mean over the signs present in ``target`` of the share of its steps predicted with that
+    sign and at least half the size (a head that predicts a little of every reward, everywhere,
+    is not right: a goal's reward of 0.6 predicted as 0.003 counts as missed).
 
     Introduced in: notebooks/06_your_env.ipynb
     """
-    right = [(np.sign(predicted[target > 0]) > 0).mean() if (target > 0).any() else None,
-             (np.sign(predicted[target < 0]) < 0).mean() if (target < 0).any() else None]
+    hit = predicted * np.sign(target) >= 0.5 * np.abs(target)
+    right = [hit[target > 0].mean() if (target > 0).any() else None,
+             hit[target < 0].mean() if (target < 0).any() else None]
     right = [r for r in right if r is not None]
     return float(np.mean(right)) if right else float("nan")
 
@@ -213,10 +216,10 @@ def report(result: dict) -> str:
              f"{r['positive_steps']} steps rewarded > 0 and {r['negative_steps']} < 0 "
              f"of {r['steps']}"]
     if h.get("rewarded_windows"):
-        lines.append(f"reward head, right sign on {h['rewarded_windows']} rewarded steps "
+        lines.append(f"reward head, right on {h['rewarded_windows']} rewarded steps "
                      f"({h['positive']} +, {h['negative']} -): {h['sign_posterior']:.2f} with "
-                     f"the frame, {h['sign_one_step_ahead']:.2f} one step ahead (0.5: no better "
-                     f"than one sign for all)")
+                     f"the frame, {h['sign_one_step_ahead']:.2f} one step ahead (at least half the "
+                     f"reward, right sign; one sign for all scores 0.5 at most)")
     else:
         lines.append("reward head: the replay holds no reward event to check it on")
     if "entropy_first" in a:
