@@ -24,6 +24,19 @@ def test_encoder_decoder_shapes(size, channels):
     assert enc.net[0].weight.grad.abs().sum() > 0
 
 
+def test_without_conv_norm_the_layers_have_biases_and_no_channel_norm():
+    from minidreamer.blocks.nn import ChannelNorm
+
+    for norm in (True, False):
+        enc = ConvEncoder(3, 32, depth=4, norm=norm)
+        dec = ConvDecoder(enc.out_size, 3, 32, depth=4, norm=norm)
+        norms = [m for m in [*enc.modules(), *dec.modules()] if isinstance(m, ChannelNorm)]
+        assert len(norms) == (5 if norm else 0)  # 3 encoder layers, 2 of the decoder's 3
+        assert (enc.net[0].bias is None) == norm
+        x = torch.rand(2, 3, 32, 32)
+        assert dec(enc(x)).shape == x.shape
+
+
 @pytest.mark.parametrize("bad", [0, 4, 50, 48, 512, 32.0, "32"])
 def test_bad_sizes_name_the_size_and_the_fix(bad):
     with pytest.raises(ValueError, match=rf"image size {bad!r}.*power of two.*ResizeObservation"):

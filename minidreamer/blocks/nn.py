@@ -180,21 +180,22 @@ class ChannelNorm(nn.LayerNorm):
 class ConvEncoder(nn.Module):
     """Images to feature vectors: stride-2 convs of kernel 4 down to 4x4, then flatten.
 
-    Channels go ``depth, 2*depth, 4*depth, ...``; the output size is ``out_size``.
+    Channels go ``depth, 2*depth, 4*depth, ...``; the output size is ``out_size``. ``norm``:
+    each conv followed by a ``ChannelNorm`` [DV3], or by nothing (the conv then has a bias).
 
     Shapes: ``(..., C, H, W) float -> (..., E)`` with ``E = depth * 2**(layers-1) * 16``.
 
     Introduced in: notebooks/00_start_here.ipynb
     """
 
-    def __init__(self, channels: int, size: int, depth: int = 32):
+    def __init__(self, channels: int, size: int, depth: int = 32, norm: bool = True):
         super().__init__()
         layers = check_image_size(size)
         blocks, width = [], channels
         for i in range(layers):
             out = depth * 2**i
-            blocks += [nn.Conv2d(width, out, 4, stride=2, padding=1, bias=False),
-                       ChannelNorm(out), nn.SiLU()]
+            blocks += [nn.Conv2d(width, out, 4, stride=2, padding=1, bias=not norm),
+                       ChannelNorm(out) if norm else nn.Identity(), nn.SiLU()]
             width = out
         self.net = nn.Sequential(*blocks, nn.Flatten())
         self.in_shape = (channels, size, size)
@@ -245,13 +246,15 @@ class ConvDecoder(nn.Module):
     """Feature vectors to images: a linear layer to a 4x4 map, then stride-2 transposed convs.
 
     The last layer has no norm or activation: it outputs the mean image (the loss is an MSE).
+    ``norm``: the other layers followed by a ``ChannelNorm`` [DV3], or by nothing (with a bias).
 
     Shapes: ``(..., F) -> (..., C, H, W)``.
 
     Introduced in: notebooks/00_start_here.ipynb
     """
 
-    def __init__(self, in_size: int, channels: int, size: int, depth: int = 32):
+    def __init__(self, in_size: int, channels: int, size: int, depth: int = 32,
+                 norm: bool = True):
         super().__init__()
         layers = check_image_size(size)
         width = depth * 2 ** (layers - 1)
@@ -263,9 +266,10 @@ class ConvDecoder(nn.Module):
             if last:  # the same layer as the others, computed faster (see its docstring)
                 blocks.append(SubpixelConvTranspose2d(width, out))
             else:
-                blocks.append(nn.ConvTranspose2d(width, out, 4, stride=2, padding=1, bias=False))
+                blocks.append(nn.ConvTranspose2d(width, out, 4, stride=2, padding=1,
+                                                 bias=not norm))
             if not last:
-                blocks += [ChannelNorm(out), nn.SiLU()]
+                blocks += [ChannelNorm(out) if norm else nn.Identity(), nn.SiLU()]
             width = out
         self.net = nn.Sequential(*blocks)
         self.start = depth * 2 ** (layers - 1)

@@ -56,6 +56,7 @@ class WorldModelConfig:
     """
 
     cnn_depth: int = 32  # channels of the first conv layer; [DV3] 32 for size S
+    conv_norm: bool = True  # a channel LayerNorm after each conv layer; [DV3] yes (see WorldModel)
     mlp_units: int = 512  # width of the heads (and of the vector encoder); [DV3] 512 (S)
     mlp_layers: int = 2  # hidden layers per head; [DV3] 2 for size S
     num_bins: int = 255  # N, two-hot bins of the reward head; [DV3] 255
@@ -103,7 +104,12 @@ class WorldModel(nn.Module):
         self.image = len(self.obs_shape) == 3
         if self.image:
             channels, size, _ = self.obs_shape
-            self.encoder = ConvEncoder(channels, size, c.cnn_depth)
+            # conv_norm: [DV3] normalises every conv layer over its channels. Trained offline on
+            # GoalGrid's replay (a grey floor, two small coloured squares), the small preset's
+            # model with the norm stayed at the mean image (squares not drawn, KL at the free
+            # bits) for 750 updates and the agent's own for 3625; without it the squares
+            # appeared within 750 (docs/studies/wider_suite.md).
+            self.encoder = ConvEncoder(channels, size, c.cnn_depth, c.conv_norm)
         else:
             self.encoder = MLP(self.obs_shape[0], None, c.mlp_units, c.mlp_layers)
         if dynamics is None and c.dynamics == "transformer":
@@ -111,7 +117,7 @@ class WorldModel(nn.Module):
         self.dynamics = dynamics or RSSM(rssm, self.encoder.out_size, action_size)
         feat = self.dynamics.config.feature_size
         if self.image:
-            self.decoder = ConvDecoder(feat, channels, size, c.cnn_depth)
+            self.decoder = ConvDecoder(feat, channels, size, c.cnn_depth, c.conv_norm)
             # NOTE(vs paper): [DV3] centres pixels at 0 (offset 0.5) and draws the decoder at
             # random. On mostly black frames that left an autoencoder at the mean image for
             # hundreds of updates; black at 0 and a flat first image drew Catch's ball ~3x

@@ -81,22 +81,30 @@ def acting_with(agent: Dreamer, actor_critic: ActorCritic):
 
 
 def deploy(agent: Dreamer, population: Population | None, env, replay: Replay, steps: int,
-           seed: int) -> None:
+           seed: int) -> list[list[np.ndarray]]:
     """One deployment: ``steps`` reward-free env steps, split evenly over the explorers (random
     play when ``population`` is None). Nothing is trained here: the policies are frozen.
 
+    Returns, per explorer (one for random play), the agent's cells ``(n, 2)`` along each of its
+    episodes, read off the frames it added to ``replay``'s first stream.
+
     Introduced in: notebooks/07_explore.ipynb
     """
-    if population is None:
-        collect(env, replay, steps, None, seed=seed, progress=False)
-        return
-    n = len(population.explorers)
-    for i, explorer in enumerate(population.explorers):
-        with acting_with(agent, explorer):
+    players = [None] if population is None else list(population.explorers)
+    paths = []
+    for i, explorer in enumerate(players):
+        first = int(replay.filled[0]) if replay.data else 0
+        share = steps // len(players) + (i < steps % len(players))
+        with contextlib.nullcontext() if explorer is None else acting_with(agent, explorer):
             def policy(obs, first):
                 return agent.act(obs[None], np.array([first]))[0]
-            share = steps // n + (i < steps % n)
-            collect(env, replay, share, policy, seed=seed + 7919 * i, progress=False)
+            collect(env, replay, share, None if explorer is None else policy,
+                    seed=seed + 7919 * i, progress=False)
+        added = slice(first, int(replay.filled[0]))
+        cells, starts = rooms.cell_of(replay.data["obs"][0][added]), replay.data["is_first"][0][
+            added]
+        paths.append(np.split(cells, np.flatnonzero(starts)[1:]))
+    return paths
 
 
 def train_offline(agent: Dreamer, population: Population | None, replay: Replay, updates: int,
