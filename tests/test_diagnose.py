@@ -70,5 +70,9 @@ def test_diagnose_reads_a_trained_run_folder(tmp_path, capsys):
     assert head["rewarded_windows"] == head["positive"] + head["negative"] > 0
     assert 0 <= head["sign_posterior"] <= 1 and 0 <= head["sign_one_step_ahead"] <= 1
     assert result["actor"]["entropy_uniform"] == pytest.approx(np.log(3))
+    decoder = result["decoder"]  # Catch's ball and paddle are what differs from the usual frame
+    assert 0 < decoder["object_share"] < 0.5 and decoder["object_contrast"] > 48 / 3
+    assert 0 <= decoder["background_error"] and 0 <= decoder["object_error"] <= 255
+    assert "decoder: error" in printed and float(row["decoder_object_share"]) > 0
     with pytest.raises(FileNotFoundError, match="no checkpoint.pt in"):
         D.diagnose(str(tmp_path / "nothing"))

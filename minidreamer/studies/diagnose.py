@@ -22,6 +22,12 @@ run folder without training anything more:
 4. **The return normaliser**: the scale S = max(1, P95 - P5) the advantages are divided by
    [DV3 Sec. 3], beside the imagined return. While S sits at its floor of 1, a return range far
    below 1 gives advantages far below the entropy bonus's weight.
+5. **The decoder** (frames only): does the world model draw what moves? The pixels of replayed
+   frames that differ from the replay's usual frame (its per-pixel median) are the objects; the
+   decoder's error on them is set beside how much they differ from the usual frame (its
+   ``object_contrast``: what a model that draws only the usual frame errs by). An
+   ``object_error`` near the contrast is a model blind to the objects, whose latent can hold
+   no reward that depends on them.
 
 References:
     [DV3] Hafner et al., "Mastering Diverse Domains through World Models", arXiv:2301.04104.
@@ -147,6 +153,41 @@ def reward_sign_check(agent, streams, window: int = WINDOW, limit: int = 256,
             "sign_one_step_ahead": balanced_sign_accuracy(ahead, target)}
 
 
+@torch.no_grad()
+def decoder_check(agent, streams, window: int = WINDOW, windows: int = 32, seed: int = 0,
+                  threshold: int = 48) -> dict:
+    """Check 5: the decoder's mean error (0-255 units) on the pixels that differ from the
+    replay's per-pixel median frame by more than ``threshold`` (summed over channels), beside
+    their difference from it, and on the other pixels; ``{}`` for vector observations.
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
+    from minidreamer.dreamer.world_model import to_observation
+
+    wm, rng = agent.world_model, np.random.default_rng(seed)
+    if not wm.image:
+        return {}
+    long = [d for d in streams if len(d["obs"]) >= window]
+    picks = [(s, int(rng.integers(len(long[s]["obs"]) - window + 1)))
+             for s in rng.integers(len(long), size=windows)]
+    keys = ("obs", "action", "reward", "is_first", "is_terminal")
+    batch = {k: np.stack([long[s][k][i:i + window] for s, i in picks]) for k in keys}
+    data = batch_to_torch(batch, agent.device)
+    post, _ = wm.dynamics.observe(wm.encoder(wm.preprocess(data["obs"])), data["action"],
+                                  data["is_first"])
+    drawn = to_observation(wm, wm.decode(post.features())).float().cpu().numpy()
+    frames = batch["obs"].astype(np.float32)  # (B, T, C, H, W)
+    usual = np.median(frames.reshape(-1, *frames.shape[2:]), 0)
+    contrast = np.abs(frames - usual).sum(2)  # (B, T, H, W)
+    objects = contrast > threshold
+    error = np.abs(drawn - frames).mean(2)
+    return {"object_share": float(objects.mean()),
+            "object_contrast": float(np.abs(frames - usual).mean(2)[objects].mean())
+            if objects.any() else float("nan"),
+            "object_error": float(error[objects].mean()) if objects.any() else float("nan"),
+            "background_error": float(error[~objects].mean())}
+
+
 def actor_summary(metrics: dict[str, np.ndarray], action_space) -> dict:
     """Checks 3 and 4 from ``metrics.csv``: entropy and return scale, first and last rows.
 
@@ -165,7 +206,7 @@ def actor_summary(metrics: dict[str, np.ndarray], action_space) -> dict:
 
 
 def diagnose(folder: str, limit: int = 256) -> dict:
-    """All four checks on a run folder of ``python -m minidreamer train`` (or of the suite).
+    """All five checks on a run folder of ``python -m minidreamer train`` (or of the suite).
 
     Introduced in: notebooks/06_your_env.ipynb
     """
@@ -188,6 +229,7 @@ def diagnose(folder: str, limit: int = 256) -> dict:
             "trained_steps": int(extra.get("step", 0)),
             "replay": replay_summary(streams),
             "reward_head": reward_sign_check(agent, streams, window, limit),
+            "decoder": decoder_check(agent, streams, window),
             "actor": actor_summary(read_metrics(folder), agent.action_space)}
 
 
@@ -197,7 +239,7 @@ def flat_row(result: dict) -> dict:
     Introduced in: notebooks/06_your_env.ipynb
     """
     row = {k: result[k] for k in ("env", "seed", "settings", "trained_steps")}
-    for part in ("replay", "reward_head", "actor"):
+    for part in ("replay", "reward_head", "actor", "decoder"):
         for key, value in result[part].items():
             row[f"{part}_{key}"] = value
     return row
@@ -232,4 +274,10 @@ def report(result: dict) -> str:
                      f"{a['return_scale_last']:.3g} (floor 1); imagined return "
                      f"{a.get('return_first', float('nan')):.3g} -> "
                      f"{a.get('return_last', float('nan')):.3g}")
+    d = result.get("decoder") or {}
+    if d.get("object_share", 0) > 0:
+        lines.append(f"decoder: error {d['object_error']:.0f} on the {100 * d['object_share']:.1f}"
+                     f"% of pixels that differ from the usual frame (they differ from it by "
+                     f"{d['object_contrast']:.0f}: an error that large draws none of them), "
+                     f"{d['background_error']:.1f} elsewhere (0-255 units)")
     return "\n".join(lines)
