@@ -221,29 +221,32 @@ def task_labels(batch: dict[str, np.ndarray], task: str) -> np.ndarray:
     return rooms.task_reward(batch["obs"], task) * ~batch["is_first"].astype(bool)
 
 
-def train_task(agent: Dreamer, replay: Replay, task: str, updates: int, batch_size: int,
-               seq_len: int, rng: np.random.Generator) -> ActorCritic:
-    """Zero-shot: a reward head for ``task`` fitted to the relabelled replay, and a fresh
-    actor-critic that learns in the world model with it; no env step is taken.
+def train_tasks(agent: Dreamer, replay: Replay, tasks, updates: int, batch_size: int,
+                seq_len: int, rng: np.random.Generator) -> dict[str, ActorCritic]:
+    """Zero-shot: for each task, a reward head fitted to the relabelled replay and a fresh
+    actor-critic that learns in the world model with it; no env step is taken. Each replayed
+    batch serves every task (its posteriors computed once).
 
     Introduced in: notebooks/07_explore.ipynb
     """
     wm, c = agent.world_model, agent.config
     features = wm.dynamics.config.feature_size
-    head = TaskReward(features, c.world_model.mlp_units, c.world_model.mlp_layers,
-                      c.world_model.num_bins, c.world_model.lr).to(agent.device)
-    actor_critic = ActorCritic(c.actor_critic, features, wm.action_size, agent.discrete)
-    actor_critic.to(agent.device)
-    model = WithReward(wm, head)
+    heads, actors = {}, {}
+    for task in tasks:
+        heads[task] = TaskReward(features, c.world_model.mlp_units, c.world_model.mlp_layers,
+                                 c.world_model.num_bins, c.world_model.lr).to(agent.device)
+        actors[task] = ActorCritic(c.actor_critic, features, wm.action_size, agent.discrete)
+        actors[task].to(agent.device)
     for _ in range(updates):
         batch = replay.sample(batch_size, seq_len, rng)
         post, data = posteriors(agent, batch)
-        head.update(post.features(), torch.as_tensor(task_labels(batch, task),
-                                                     device=agent.device))
         start = post.map(lambda x: x.flatten(0, 1))
         start_cont = 1.0 - data["is_terminal"].flatten().float()
-        actor_critic.update(model, start, start_cont, agent.dtype)
-    return actor_critic
+        for task in tasks:
+            label = torch.as_tensor(task_labels(batch, task), device=agent.device)
+            heads[task].update(post.features(), label)
+            actors[task].update(WithReward(wm, heads[task]), start, start_cont, agent.dtype)
+    return actors
 
 
 def score(agent: Dreamer, actor_critic: ActorCritic, task: str, episodes: int,
@@ -301,9 +304,9 @@ def run_method(run, method: str, seed: int, progress=None) -> list[dict]:
         train_offline(agent, population, replay, run.updates, run.batch_size, run.seq_len, rng)
         measured = {"method": method, "seed": seed, "deployment": d, "env_steps": d * run.steps,
                     "coverage": coverage(replay), "model_error": model_error(agent, held)}
-        for task in rooms.TARGETS:
-            actor_critic = train_task(agent, replay, task, run.task_updates, run.batch_size,
-                                      run.seq_len, rng)
+        actors = train_tasks(agent, replay, rooms.TARGETS, run.task_updates, run.batch_size,
+                             run.seq_len, rng)
+        for task, actor_critic in actors.items():
             rows.append({**measured, "task": task, "task_return": score(
                 agent, actor_critic, task, run.eval_episodes, seed=20_000 + seed)})
         if progress is not None:
