@@ -52,9 +52,12 @@ DESCRIPTIONS = {
     "suite_baselines_small": "Stable-Baselines3's model-free agents (DQN, SAC, or a recurrent "
     "PPO for the memory task; rl-baselines3-zoo's settings) on the suite's envs at the suite's "
     "env steps and seeds, 100 sampled and 100 greedy episodes a row.",
+    "suite_conv_norm0_small": "The default agent without its conv layers' channel norm "
+    "(`--set world_model.conv_norm=0`) on the pixel navigation env, at the suite's budget.",
     "suite_diagnosis_small": "What the default agent's runs on the wider suite's envs show when "
     "they do not learn (`python -m minidreamer diagnose`): the rewards and successes in the "
-    "replay, the reward head's sign on rewarded steps, the actor's entropy and the return scale.",
+    "replay, whether the reward head predicts at least half of each reward with its sign, the "
+    "actor's entropy, the return scale, and the decoder's error on what moves.",
     "suite_prior_heads0_small": "The suite of the default agent before `prior_heads = 1` became "
     "its default: six envs, three to five seeds.",
     "suite_small": "The suite of the default agent: six envs it was not tuned for and three of "

@@ -254,8 +254,7 @@ def small() -> Preset:
     # World Models: 4% of [WM]'s rollouts, V at half width for 2 epochs, M at half the units,
     # CMA-ES at half the population for 10 generations, then one round of [WM Sec. 5]'s procedure
     worldmodels = WorldModelsRun(
-        VAEConfig(z_size=32, depth=16, lr=1e-3), MDNRNNConfig(hidden=256, batch_size=16,
-                                                              seq_len=500),
+        VAEConfig(z_size=32, depth=16, lr=1e-3), MDNRNNConfig(256, batch_size=16, seq_len=500),
         ControllerConfig(popsize=32, dreams=16, generations=10, temperature=1.15),
         episodes=400, vae_epochs=2.0, rnn_steps=600, rounds=1, round_episodes=400)
     memory = dataclasses.replace(catch, steps=10_000, prefill=500, eval_every=1000,
@@ -264,13 +263,20 @@ def small() -> Preset:
         0.1, warmup_steps=500, steps_per_frame=100, max_length=8), eval_episodes=100)
     pacman = PacmanRun(eval_episodes=100, play_steps=160, ablation_steps=7000,
                        ablation_prefill=2000, ablation_eval_every=2000, ablation_episodes=10)
-    # [CASCADE]'s population of 10 and alpha 0.1 (its README's example) at a population of 4
-    explore = ExploreRun(agent, ExploreConfig(members=5, units=128, layers=2, population=4,
-                                              cascade=0.1), deployments=3, steps=1000,
-                         updates=300, task_updates=300, batch_size=16, seq_len=16,
-                         eval_episodes=10, heldout_length=8)
     return Preset("small", 32, 64, 1000, 100, worldmodels, planning, dreamer, transformer, pacman,
-                  explore)
+                  small_explore(agent))
+
+
+def small_explore(agent: AgentConfig) -> ExploreRun:
+    """Notebook 07 under ``small``: 3 deployments of 1000 steps, 4 explorers of ``agent``'s size.
+
+    Introduced in: notebooks/07_explore.ipynb
+    """
+    # [CASCADE]'s population of 10 and alpha 0.1 (its README's example) at a population of 4
+    return ExploreRun(agent, ExploreConfig(members=5, units=128, layers=2, population=4,
+                                           cascade=0.1), deployments=3, steps=1000, updates=300,
+                      task_updates=300, batch_size=16, seq_len=16, eval_episodes=10,
+                      heldout_length=8)
 
 
 def paper() -> Preset:

@@ -212,3 +212,26 @@ def test_the_cli_writes_a_row_per_method_seed_deployment_and_task_and_resumes(tm
     assert len(read_csv(str(table))) == 12
     with pytest.raises(ValueError, match="methods must be among"):
         main(["explore", "--preset", "tiny", "--out", str(tmp_path), "--methods", "greedy"])
+
+
+def test_the_maps_count_visits_and_draw_the_disagreement_over_the_free_cells():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from minidreamer.explore import maps
+
+    run = tiny_run()
+    agent, population, env = D.new_explorer(run.agent, run.explore, seed=0)
+    replay = Replay()
+    paths = D.deploy(agent, population, env, replay, 50, seed=0)
+    assert len(paths) == run.explore.population
+    counts = maps.visits(paths)
+    assert np.nansum(counts) == len(replay)  # every stored frame, on the cell it shows
+    assert np.isnan(counts[rooms.wall_map()]).all()
+    assert all((episode[0] == rooms.START).all() for explorer in paths for episode in explorer)
+    disagreement = maps.disagreement_map(agent, population)
+    free = ~rooms.wall_map()
+    assert np.isfinite(disagreement[free]).all() and (disagreement[free] > 0).all()
+    assert np.isnan(disagreement[~free]).all()
+    assert maps.draw_maps({"a": counts, "b": disagreement}, "t").axes
+    assert maps.draw_paths(paths, "t").axes

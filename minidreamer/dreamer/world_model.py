@@ -104,11 +104,10 @@ class WorldModel(nn.Module):
         self.image = len(self.obs_shape) == 3
         if self.image:
             channels, size, _ = self.obs_shape
-            # conv_norm: [DV3] normalises every conv layer over its channels. Trained offline on
-            # GoalGrid's replay (a grey floor, two small coloured squares), the small preset's
-            # model with the norm stayed at the mean image (squares not drawn, KL at the free
-            # bits) for 750 updates and the agent's own for 3625; without it the squares
-            # appeared within 750 (docs/studies/wider_suite.md).
+            # conv_norm: [DV3] normalises every conv layer over its channels. On GoalGrid (a grey
+            # floor, two small coloured squares) the small preset's model with the norm drew
+            # neither square at any seed; without it, it drew them in part
+            # (docs/studies/wider_suite.md). The default keeps [DV3]'s until the whole suite says.
             self.encoder = ConvEncoder(channels, size, c.cnn_depth, c.conv_norm)
         else:
             self.encoder = MLP(self.obs_shape[0], None, c.mlp_units, c.mlp_layers)

@@ -277,7 +277,7 @@ def report(result: dict) -> str:
     d = result.get("decoder") or {}
     if d.get("object_share", 0) > 0:
         lines.append(f"decoder: error {d['object_error']:.0f} on the {100 * d['object_share']:.1f}"
-                     f"% of pixels that differ from the usual frame (they differ from it by "
-                     f"{d['object_contrast']:.0f}: an error that large draws none of them), "
+                     f"% of pixels that differ from the usual frame (a decoder that draws only "
+                     f"the usual frame errs by {d['object_contrast']:.0f} there), "
                      f"{d['background_error']:.1f} elsewhere (0-255 units)")
     return "\n".join(lines)
