@@ -44,8 +44,8 @@ class _Walk(gymnasium.Env):
 def test_readme_own_env_example_runs(tmp_path, monkeypatch, capsys):
     code = re.search(r"```python\n(.*?)```", README, re.S).group(1)
     code = code.replace('"small"', '"tiny"').replace('"runs/my_env"', repr(str(tmp_path)))
-    monkeypatch.setattr(gymnasium, "register", lambda env_id, entry_point: gymnasium.envs.
-                        registration.register(env_id, entry_point=entry_point)
+    monkeypatch.setattr(gymnasium, "register", lambda env_id, entry_point, **kwargs: gymnasium.
+                        envs.registration.register(env_id, entry_point=entry_point, **kwargs)
                         if env_id not in gymnasium.registry else None)
     exec(compile(code, "README.md", "exec"), {"MyEnv": _Walk})
     mean = float(capsys.readouterr().out.strip().splitlines()[-1])
