@@ -53,7 +53,8 @@ DESCRIPTIONS = {
     "PPO for the memory task; rl-baselines3-zoo's settings) on the suite's envs at the suite's "
     "env steps and seeds, 100 sampled and 100 greedy episodes a row.",
     "suite_conv_norm0_small": "The default agent without its conv layers' channel norm "
-    "(`--set world_model.conv_norm=0`) on the pixel navigation env, at the suite's budget.",
+    "(`--set world_model.conv_norm=0`) on the pixel navigation env and the first suite's pixel "
+    "envs, seed 0, at the suite's budgets.",
     "suite_diagnosis_small": "What the default agent's runs on the wider suite's envs show when "
     "they do not learn (`python -m minidreamer diagnose`): the rewards and successes in the "
     "replay, whether the reward head predicts at least half of each reward with its sign, the "
