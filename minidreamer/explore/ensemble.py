@@ -56,6 +56,7 @@ class ExploreConfig:
     cascade: float = 0.0  # alpha, the diversity term's weight; 0 is a naive population
     neighbours: int = 5  # k of the k-nearest-neighbour distance; [CASCADE code] cascade_k 5
     samples: int = 10  # final states kept per earlier explorer; [CASCADE code] cascade_sample 10
+    uniform_start: bool = False  # explorers start as uniform random play (zero output layer)
 
     def __post_init__(self):
         if self.members < 2:

@@ -66,6 +66,10 @@ class Population(nn.Module):
         self.explorers = nn.ModuleList(
             ActorCritic(actor_critic_config, feature_size, action_size, discrete)
             for _ in range(config.population))
+        if config.uniform_start:  # before any data, an explorer is random play
+            for explorer in self.explorers:
+                nn.init.zeros_(explorer.actor.net.net[-1].weight)
+                nn.init.zeros_(explorer.actor.net.net[-1].bias)
         # each explorer's disagreement and diversity scaled to order one (ensemble.RewardScale)
         self.disagreement_scales = nn.ModuleList(RewardScale() for _ in self.explorers)
         self.diversity_scales = nn.ModuleList(RewardScale() for _ in self.explorers)
