@@ -26,6 +26,17 @@ def test_collect_stores_terminal_and_reset_frames():
     assert returns == d["reward"][[4, 9]].tolist()
 
 
+def test_random_play_with_a_seed_collects_the_same_actions():
+    def actions(seed):
+        replay = Replay(ReplayConfig(capacity=100))
+        collect(make_env("minidreamer/Catch-v0", size=16, height=5), replay, steps=40, seed=seed,
+                progress=False)
+        return replay.data["action"][0, :len(replay)]
+
+    assert np.array_equal(actions(0), actions(0))
+    assert not np.array_equal(actions(0), actions(1))
+
+
 def test_actions_encode_and_bad_ones_are_refused():
     assert encode_action(spaces.Discrete(3), 2).tolist() == [0, 0, 1]
     with pytest.raises(ValueError, match="5 is not in Discrete"):

@@ -33,14 +33,17 @@ def collect(env, replay: Replay, steps: int, policy=None, seed: int | None = Non
             progress: bool = True) -> list[float]:
     """Run ``policy(obs, is_first) -> action`` (random if None) for ``steps`` env steps.
 
-    Every step goes into ``replay`` (one stream) with the conventions above. Returns the returns
-    of the episodes that finished.
+    Every step goes into ``replay`` (one stream) with the conventions above. A ``seed`` seeds
+    the env and, for random play, the action space, so the same seed collects the same steps.
+    Returns the returns of the episodes that finished.
 
     Introduced in: notebooks/02_rssm.ipynb
     """
     space = env.action_space
     no_action = np.zeros(action_size(space), np.float32)
     obs, _ = env.reset(seed=seed)
+    if seed is not None:
+        space.seed(seed)  # random play's actions come from the space's own generator
     first, reward, terminal, episode_return, returns = True, 0.0, False, 0.0, []
 
     def store(obs, action, reward, first, terminal):
