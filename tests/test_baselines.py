@@ -22,6 +22,9 @@ def test_each_kind_of_env_gets_its_algorithm_and_the_zoos_settings():
     assert algo == "DQN" and settings["train_freq"] == 256 and "zoo" in source
     assert baselines.baseline_for("Pendulum-v1", 20_000)[:1] == ("SAC",)
     assert baselines.baseline_for(CUE, 20_000)[0] == "RecurrentPPO"
+    # continuous actions on frames: PPO, not SAC's gradient step of a CNN every env step
+    algo, _, settings = baselines.baseline_for("minidreamer/Road-v0", 12_000)
+    assert algo == "PPO" and settings["n_steps"] == 128
     algo, _, settings = baselines.baseline_for(GRID, 30_000)
     # frames: the zoo's Atari DQN, learning from a tenth of the budget instead of 100,000 steps
     assert algo == "DQN" and settings["learning_starts"] == 3000
@@ -30,7 +33,7 @@ def test_each_kind_of_env_gets_its_algorithm_and_the_zoos_settings():
 
 def test_every_suite_env_has_a_baseline():
     for env_id in SUITE:
-        assert baselines.baseline_for(env_id, 1000)[0] in ("DQN", "SAC", "RecurrentPPO")
+        assert baselines.baseline_for(env_id, 1000)[0] in ("DQN", "SAC", "PPO", "RecurrentPPO")
 
 
 def test_small_frames_and_channels_first_frames_reach_sb3_channels_last_and_large_enough():
@@ -87,6 +90,18 @@ def test_baselines_command_writes_one_row_per_env_and_seed_and_keeps_them(tmp_pa
     # CartPole: at least 8 steps of reward 1 an episode; CueRecall: +1 or -1 once an episode
     assert float(randoms[0]["return_mean"]) >= 8
     assert -1 <= float(randoms[1]["return_mean"]) <= 1 and randoms[1]["greedy_mean"] == ""
+
+
+def test_continuous_frames_train_a_ppo_row(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from minidreamer.studies.tables import read_csv
+
+    table = str(tmp_path / "b.csv")
+    assert main(["baselines", "--preset", "tiny", "--table", table, "--envs",
+                 "minidreamer/Road-v0", "--seeds", "0"]) == 0
+    (row,) = read_csv(table)
+    assert row["algo"] == "PPO" and row["hyperparameters"] == "zoo ppo atari"
+    assert int(row["episodes"]) > 0 and row["greedy_mean"] != ""
 
 
 def test_random_policy_samples_one_action_per_env_and_is_seeded():

@@ -11,7 +11,9 @@ Which agent (``baseline_for``), by the kind of env, as the issue of choosing one
 
 - a discrete action space: DQN [DQN]; vectors with the zoo's MLP settings for the env, frames
   with the zoo's Atari settings and its ``CnnPolicy`` (Nature CNN);
-- a continuous one: SAC [SAC], the zoo's settings for the env;
+- a continuous one: SAC [SAC], the zoo's settings for the env, on vectors; on frames PPO [PPO]
+  with the zoo's Atari settings (SAC takes a gradient step of its CNN every env step: about
+  half an hour a seed of ``Road``'s 12,000 steps on one core of a 2-core CPU, PPO minutes);
 - an env whose observations do not tell the answer (``CueRecall``: the cue is gone when the
   answer is asked): recurrent PPO from sb3-contrib, the zoo's ``ppo_lstm`` Atari settings.
 
@@ -28,6 +30,7 @@ References:
     [Zoo] Raffin, "RL Baselines3 Zoo", github.com/DLR-RM/rl-baselines3-zoo.
     [DQN] Mnih et al., "Human-level control through deep reinforcement learning", Nature 2015.
     [SAC] Haarnoja et al., "Soft Actor-Critic Algorithms and Applications", arXiv:1812.05905.
+    [PPO] Schulman et al., "Proximal Policy Optimization Algorithms", arXiv:1707.06347.
 
 Introduced in: notebooks/06_your_env.ipynb
 """
@@ -63,11 +66,13 @@ ZOO_DQN_FRAMES = dict(buffer_size=100_000, learning_rate=1e-4, batch_size=32,
                       gradient_steps=1, exploration_fraction=0.1, exploration_final_eps=0.01)
 # [Zoo] hyperparams/sac.yml
 ZOO_SAC = {"Pendulum-v1": dict(learning_rate=1e-3)}
-# [Zoo] hyperparams/ppo_lstm.yml "atari"; lin_x: linear decay from x to 0 over the budget
-ZOO_PPO_LSTM_FRAMES = dict(n_envs=8, n_steps=128, n_epochs=4, batch_size=256,
-                           learning_rate="lin_2.5e-4", clip_range="lin_0.1", vf_coef=0.5,
-                           ent_coef=0.01, policy_kwargs=dict(enable_critic_lstm=False,
-                                                             lstm_hidden_size=128))
+# [Zoo] hyperparams/ppo.yml "atari" (without its 4-frame stack for our own envs);
+# lin_x: linear decay from x to 0 over the budget
+ZOO_PPO_FRAMES = dict(n_envs=8, n_steps=128, n_epochs=4, batch_size=256,
+                      learning_rate="lin_2.5e-4", clip_range="lin_0.1", vf_coef=0.5, ent_coef=0.01)
+# [Zoo] hyperparams/ppo_lstm.yml "atari": the same, with an LSTM in the policy
+ZOO_PPO_LSTM_FRAMES = dict(ZOO_PPO_FRAMES, policy_kwargs=dict(enable_critic_lstm=False,
+                                                              lstm_hidden_size=128))
 # envs whose frames do not show what the reward depends on (the baseline needs a memory)
 NEEDS_MEMORY = ("minidreamer.studies.suite_envs:CueRecall-v0",)
 
@@ -91,12 +96,14 @@ def baseline_for(env_id: str, steps: int) -> tuple[str, str, dict]:
         probe = gymnasium_make(env_id)
         frames, action_space = _is_frames(probe.observation_space), probe.action_space
         probe.close()
+    if isinstance(action_space, gymnasium.spaces.Box) and frames:
+        return "PPO", "zoo ppo atari", dict(ZOO_PPO_FRAMES)
     if isinstance(action_space, gymnasium.spaces.Box):
         return "SAC", ("zoo sac " + env_id) if env_id in ZOO_SAC else "SAC defaults", \
             dict(ZOO_SAC.get(env_id, {}))
     if not isinstance(action_space, gymnasium.spaces.Discrete):
         raise ValueError(f"{env_id}: no baseline for action space {action_space}; the suite's "
-                         "baselines take Discrete (DQN) or Box (SAC) actions")
+                         "baselines take Discrete (DQN) or Box (SAC, PPO) actions")
     if frames:
         settings = dict(ZOO_DQN_FRAMES, learning_starts=min(100_000, steps // 10))
         return "DQN", "zoo dqn atari, learning_starts capped", settings
@@ -185,7 +192,7 @@ def make_model(algo: str, env_id: str, settings: dict, seed: int):
 
         policy = "CnnLstmPolicy" if frames else "MlpLstmPolicy"
         return RecurrentPPO(policy, env, seed=seed, verbose=0, **settings)
-    cls = {"DQN": sb3.DQN, "SAC": sb3.SAC}[algo]
+    cls = {"DQN": sb3.DQN, "SAC": sb3.SAC, "PPO": sb3.PPO}[algo]
     return cls("CnnPolicy" if frames else "MlpPolicy", env, seed=seed, verbose=0, **settings)
 
 
