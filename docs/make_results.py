@@ -49,8 +49,8 @@ DESCRIPTIONS = {
     "scale_cpu": "Throughput with one process and with two on one machine "
     "(`benchmarks/scale.py`): the small Catch agent's env steps and updates per second with one "
     "rank and two, and CMA-ES candidates scored per minute with one worker and two.",
-    "suite_baselines_small": "Stable-Baselines3's model-free agents (DQN, SAC, or a recurrent "
-    "PPO for the memory task; rl-baselines3-zoo's settings) on the suite's envs at the suite's "
+    "suite_baselines_small": "Stable-Baselines3's model-free agents (DQN, SAC, PPO, or a "
+    "recurrent PPO for the memory task; rl-baselines3-zoo's settings) on the suite's envs at the suite's "
     "env steps and seeds, 100 sampled and 100 greedy episodes a row.",
     "suite_conv_norm0_small": "The default agent without its conv layers' channel norm "
     "(`--set world_model.conv_norm=0`) on the pixel navigation env and the first suite's pixel "
