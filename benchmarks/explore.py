@@ -1,7 +1,8 @@
 """Where do the explorers go? Coverage probes of notebook 07's deployments, one row per deployment.
 
     python benchmarks/explore.py --methods random plan2explore cascade --seeds 0 1 2 \
-        [--set actor_critic.entropy=0.03 explore.population=4 run.updates=1000 ...]
+        [--set actor_critic.entropy=0.03 explore.population=4 run.updates=1000 ...] \
+        [--cells 16 --max-steps 64]
 
 Each (method, seed) runs the deployment loop of ``explore.deployments.run_method`` under the
 ``small`` preset (``presets.small().explore``) with ``--set PART.FIELD=VALUE`` changes: PART an
@@ -20,6 +21,12 @@ is the data, after each deployment:
 * ``entropy``: the explorers' policy entropy in their dreams at the last offline update (the
   mean over explorers; uniform over 4 actions is 1.39), empty for random play.
 
+``--cells 16 --max-steps 64`` probes a larger four-rooms world than notebook 07's 8 x 8 one:
+the grid's side (the cross of walls through its middle, each arm's doorway halfway along it),
+each cell drawn ``32 // cells`` pixels so that the frames stay 32 x 32, and the episode's length.
+It changes ``rooms``' constants before anything is built (the library has one world; this
+script asks what a larger one would show). Rows record it in ``settings``.
+
 Rows go to ``--csv``, each ending with its command, machine and date as every table in data/
 does. Random play's rows need no training and take seconds; a directed method's take 5-20
 minutes a seed on one core. No score is asserted anywhere.
@@ -34,6 +41,7 @@ import numpy as np
 
 from minidreamer import presets
 from minidreamer.explore import deployments as D
+from minidreamer.explore import rooms
 from minidreamer.run_folder import apply_settings
 from minidreamer.studies.tables import command_line, read_csv, write_csv
 from minidreamer.training.replay import Replay, ReplayConfig
@@ -61,6 +69,21 @@ def configure(changes: list[str]):
     return dataclasses.replace(run, agent=agent, explore=config)
 
 
+def larger_world(cells: int, max_steps: int):
+    """Set ``rooms``' world to ``cells`` x ``cells`` cells and episodes of ``max_steps``."""
+    if cells % 4 or not 8 <= cells <= 32 or max_steps < 1:
+        raise SystemExit(f"--cells {cells} must be a multiple of 4 in 8..32 and --max-steps "
+                         f"{max_steps} >= 1")
+    wall, quarter = cells // 2 - 1, cells // 4 - 1
+    rooms.CELLS, rooms.CELL_PX, rooms.WALL = cells, 32 // cells, wall
+    rooms.DOORS = ((wall, quarter), (wall, cells - 1 - quarter), (quarter, wall),
+                   (cells - 1 - quarter, wall))
+    last = cells - 1
+    rooms.TARGETS = {"top-left": (wall - 1, wall - 1), "top-right": (0, last),
+                     "bottom-left": (last, 0), "bottom-right": (last, last)}
+    rooms.FourRooms.__init__.__defaults__ = (None, max_steps, None)  # task, max_steps, render
+
+
 def probe(run, method: str, seed: int, settings: str) -> list[dict]:
     """The deployments of ``method`` at ``seed``, one row after each."""
     agent, population, env = D.new_explorer(run.agent, D.method_config(run.explore, method), seed)
@@ -76,7 +99,7 @@ def probe(run, method: str, seed: int, settings: str) -> list[dict]:
                                       run.seq_len, rng)
             entropy = f"{np.mean([v for k, v in metrics.items() if k.endswith('entropy')]):.3f}"
         coverage = D.coverage(replay)
-        new = round((coverage - covered) * len(D.rooms.free_cells()))
+        new = round((coverage - covered) * len(rooms.free_cells()))
         covered = coverage
         rows.append({"method": method, "seed": seed, "deployment": d, "settings": settings,
                      "env_steps": d * run.steps, "coverage": f"{coverage:.3f}", "new_cells": new,
@@ -92,8 +115,14 @@ def main():
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--set", nargs="*", default=[], metavar="PART.FIELD=VALUE")
     parser.add_argument("--csv", default="explore_probes.csv")
+    parser.add_argument("--cells", type=int, default=rooms.CELLS)
+    parser.add_argument("--max-steps", type=int, default=rooms.MAX_STEPS)
     args = parser.parse_args()
-    run, settings = configure(args.set), " ".join(args.set) or "default"
+    world = []
+    if (args.cells, args.max_steps) != (rooms.CELLS, rooms.MAX_STEPS):
+        larger_world(args.cells, args.max_steps)
+        world = [f"cells={args.cells} max_steps={args.max_steps}"]
+    run, settings = configure(args.set), " ".join(args.set + world) or "default"
     command = command_line(sys.argv[1:], "python benchmarks/explore.py")
     for method in args.methods:
         for seed in args.seeds:
