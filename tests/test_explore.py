@@ -141,6 +141,16 @@ def test_explorer_i_depends_on_the_explorers_before_it_and_on_none_after(cascade
         assert before[rewards[1]] == base[rewards[1]]
 
 
+def test_explorers_with_a_uniform_start_play_every_move_alike_before_any_training():
+    for uniform in (True, False):
+        run = tiny_run(population=2, uniform_start=uniform)
+        _, population, _ = D.new_explorer(run.agent, run.explore, seed=0)
+        features = torch.randn(16, population.explorers[0].actor.net.net[0].in_features)
+        probs = [explorer.actor(features).probs for explorer in population.explorers]
+        flat = all(torch.allclose(p, torch.full_like(p, 0.25)) for p in probs)
+        assert flat == uniform  # random weights favour some moves over others
+
+
 # ---- deployments and zero-shot
 
 

@@ -13,8 +13,9 @@ frame shows a target: a task's reward is a function of where the agent is (``tas
 data collected without any reward can be labelled afterwards, for any task. Each task is also
 registered as an env of its own, ``FourRooms-<task>-v0``, for an agent trained on its reward.
 
-A random walk of 32 steps seldom leaves the first room by a one-cell doorway (the far corner:
-in none of 200 episodes): coverage is what a good explorer buys here, and random play lacks.
+A random walk of 32 steps often passes a doorway into one of the near rooms, but it does not
+get to the far corner (in none of 200 episodes): within notebook 07's budget random play covers
+most of the near rooms, and what a directed explorer can add is the far one.
 
 References:
     [CASCADE] Xu et al., "Learning General World Models in a Handful of Reward-Free
