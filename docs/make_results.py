@@ -34,6 +34,10 @@ DESCRIPTIONS = {
     "one or two settings changed, each against the default's seeds.",
     "default_lead_small": "The entropy bonus 3e-4 (and train ratio 64 for the gymnasium envs) "
     "tried on the rest of the suite: Pendulum, MiniGrid, Catch, Dodge and Road.",
+    "explore_probes_small": "Where notebook 07's explorers go (`benchmarks/explore.py`): after "
+    "each of three reward-free deployments under `small`, the four-rooms world's coverage, the "
+    "cells each explorer visited, how far its episodes got and its policy entropy, for random "
+    "play and Plan2Explore with settings changed.",
     "memory7_eval500_small": "The memory-7 checkpoints (occluded Catch, height 9) of both cores "
     "scored again over 500 greedy episodes from each of two evaluation seeds.",
     "precision_catch_small": "Catch under `small` in float32 and in bfloat16, three seeds, "
