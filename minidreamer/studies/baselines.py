@@ -12,8 +12,9 @@ Which agent (``baseline_for``), by the kind of env, as the issue of choosing one
 - a discrete action space: DQN [DQN]; vectors with the zoo's MLP settings for the env, frames
   with the zoo's Atari settings and its ``CnnPolicy`` (Nature CNN);
 - a continuous one: SAC [SAC], the zoo's settings for the env, on vectors; on frames PPO [PPO]
-  with the zoo's Atari settings (SAC takes a gradient step of its CNN every env step: about
-  half an hour a seed of ``Road``'s 12,000 steps on one core of a 2-core CPU, PPO minutes);
+  with the zoo's Atari settings (SAC takes a gradient step of its CNN every env step: one seed
+  of ``Road``'s 12,000 steps had not finished after 25 minutes of one core; PPO trains in
+  under one);
 - an env whose observations do not tell the answer (``CueRecall``: the cue is gone when the
   answer is asked): recurrent PPO from sb3-contrib, the zoo's ``ppo_lstm`` Atari settings.
 
