@@ -191,7 +191,26 @@ def suite_summary(root: pathlib.Path = ROOT) -> str:
         chance = [float(r["return_mean"]) for r in chance]
         cols.append(short(sum(chance) / len(chance)) if chance else "—")
         out.append("| " + " | ".join(cols) + " |")
-    return "\n".join(out) + "\n"
+    return "\n".join(out + threshold_table(ours, base)) + "\n"
+
+
+def threshold_table(ours: list[dict], base: list[dict]) -> list[str]:
+    """The envs with gymnasium's ``reward_threshold``: when each seed's evaluations during
+    training first reached it (rows made before the column existed are left out)."""
+    timed = [r for r in ours + base if r.get("threshold")]
+    if not timed:
+        return []
+    out = ["", "Steps to the env's registered `reward_threshold` (gymnasium's \"solved\"): the "
+           "env steps of the first evaluation during training (the preset's `eval_episodes` "
+           "sampled episodes every `eval_every` steps) whose mean reached it, per seed.", "",
+           "| env | threshold | ours, per seed | baseline, per seed |", "|---|---|---|---|"]
+    for env in dict.fromkeys(r["env"] for r in timed):
+        cells = [" · ".join(r["threshold_steps"] for r in rows if r["env"] == env
+                            and r.get("threshold")) or "—" for rows in (ours, base)]
+        threshold = next(r["threshold"] for r in timed if r["env"] == env)
+        out.append(f"| `{env.split(':')[-1]}` | {short(float(threshold))} | "
+                   + " | ".join(cells) + " |")
+    return out
 
 
 def render(root: pathlib.Path = ROOT) -> str:

@@ -78,6 +78,9 @@ def test_baselines_command_writes_one_row_per_env_and_seed_and_keeps_them(tmp_pa
     assert {r["algo"] for r in rows} == {"DQN", "RecurrentPPO"}
     assert all(r["command"].startswith("python -m minidreamer baselines") for r in rows)
     assert all(int(r["steps"]) == 60 for r in rows)  # tiny: the "*" entry's 60 env steps
+    # scored as it trains where the env has a reward_threshold (CartPole's 475), not reached
+    assert [(r["threshold"], r["threshold_steps"]) for r in rows] == [("475.0", "never")] * 2 + [
+        ("", "")] * 2
     first = open(table).read()
     assert main(argv) == 0 and open(table).read() == first  # nothing retrained
     # random play's rows join the same table, beside (not over) the trained ones
@@ -112,3 +115,12 @@ def test_random_policy_samples_one_action_per_env_and_is_seeded():
     acts = [a.predict(np.zeros((2, 4)))[0] for _ in range(5)]
     assert all(x.shape == (2,) for x in acts)
     assert [b.predict(np.zeros((2, 4)))[0].tolist() for _ in range(5)] == [x.tolist() for x in acts]
+
+
+def test_the_evaluation_curve_scores_the_model_every_so_many_steps():
+    pytest.importorskip("stable_baselines3")
+    model = baselines.make_model("DQN", "CartPole-v1", {"learning_starts": 10}, seed=0)
+    callback, curve = baselines.evaluation_curve("CartPole-v1", every=20, episodes=2)
+    model.learn(total_timesteps=60, callback=callback)
+    assert [step for step, _ in curve] == [20, 40, 60]
+    assert all(mean >= 8 for _, mean in curve)  # CartPole pays 1 a step, 8 steps at the least

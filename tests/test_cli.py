@@ -213,6 +213,9 @@ def test_suite_command_writes_one_row_per_env_and_seed_and_keeps_them(tmp_path, 
                                                      ("minidreamer/Catch-v0", "1")]
     assert list(rows[0]) == [*COLUMNS, "command", "machine", "date"]
     assert all(r["episodes"] == "4" for r in rows)
+    # CartPole has gymnasium's reward_threshold (475), out of reach in tiny's 60 steps; Catch none
+    assert [(r["threshold"], r["threshold_steps"]) for r in rows] == [("475.0", "never")] * 2 + [
+        ("", "")] * 2
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["summary"]
     assert summary["CartPole-v1"]["seeds"] == 2
     before = open(table).read()

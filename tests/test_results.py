@@ -84,6 +84,7 @@ def test_the_suite_summary_puts_each_seed_of_ours_beside_the_baselines(tmp_path)
     text = make_results().suite_summary(tmp_path)
     assert "| `A-v0` | 100 | 0.50 · 0.75 | 0.62 | — | — | — | — |" in text  # other settings out
     assert "No baseline has been run yet" in text
+    assert "reward_threshold" not in text  # rows without the column: no table of thresholds
     (tmp_path / "data" / "suite_baselines_small.csv").write_text(
         "env,seed,steps,algo,return_mean,command,machine,date\n"
         "A-v0,0,100,DQN,0.25" + end + "A-v0,1,100,DQN,0.0" + end
@@ -92,3 +93,17 @@ def test_the_suite_summary_puts_each_seed_of_ours_beside_the_baselines(tmp_path)
     # random play's rows: their own column (the mean over its seeds), not the baseline's
     assert "| `A-v0` | 100 | 0.50 · 0.75 | 0.62 | DQN | 0.25 · 0.00 | 0.12 | -0.38 |" in text
     assert "| `B-v0` | 200 | 150 | 150 | — | — | — | — |" in text
+
+
+def test_the_suite_summary_says_when_each_seed_reached_the_envs_threshold(tmp_path):
+    (tmp_path / "data").mkdir()
+    end = ",python -m minidreamer x,m,2026-01-01\n"
+    head = "env,seed,steps,return_mean,threshold,threshold_steps,settings" + end.replace(
+        ",python -m minidreamer x,m,2026-01-01", ",command,machine,date")
+    (tmp_path / "data" / "suite_small.csv").write_text(
+        head + "A-v0,0,100,0.5,475.0,8000,default" + end + "A-v0,1,100,0.7,475.0,never,default"
+        + end + "B-v0,0,100,0.1,,,default" + end)
+    text = make_results().suite_summary(tmp_path)
+    assert "registered `reward_threshold`" in text
+    assert "| `A-v0` | 475 | 8000 · never | — |" in text
+    assert "`B-v0` | 475" not in text and text.count("| `B-v0` |") == 1  # no threshold: one row

@@ -115,3 +115,14 @@ def test_the_agent_takes_the_new_suite_envs_as_any_env(env_id):
     env = make_env(env_id, size=None)
     obs, _ = env.reset(seed=0)
     assert obs.shape == (3, 64, 64) and obs.dtype == np.uint8
+
+
+def test_steps_to_threshold_is_the_first_evaluation_that_reaches_it():
+    from minidreamer.studies.suite import reward_threshold, steps_to_threshold
+
+    steps, returns = [2000, 4000, 6000, 8000], [100.0, 480.0, 300.0, 500.0]
+    assert steps_to_threshold(steps, returns, 475.0) == 4000
+    assert steps_to_threshold(steps, returns, 501.0) == "never"
+    assert steps_to_threshold(steps, returns, None) == ""
+    assert reward_threshold("CartPole-v1") == 475.0 and reward_threshold("Pendulum-v1") is None
+    assert reward_threshold("minidreamer.studies.suite_envs:GoalGrid-v0") is None

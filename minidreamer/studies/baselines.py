@@ -48,7 +48,7 @@ from minidreamer.studies.tables import read_csv, write_csv
 
 BASELINE_COLUMNS = ("env", "seed", "steps", "algo", "hyperparameters", "train_minutes",
                     "episodes", "return_mean", "return_std", "positive", "greedy_mean",
-                    "greedy_std")
+                    "greedy_std", "threshold", "threshold_steps")
 
 # [Zoo] hyperparams/dqn.yml, the envs it tunes that the suite has
 ZOO_DQN = {
@@ -246,26 +246,59 @@ def random_row(env_id: str, seed: int, episodes: int) -> dict:
             "hyperparameters": "uniform actions", "train_minutes": 0.0,
             "episodes": len(sampled), "return_mean": float(sampled.mean()),
             "return_std": float(sampled.std()), "positive": float((sampled > 0).mean()),
-            "greedy_mean": "", "greedy_std": ""}
+            "greedy_mean": "", "greedy_std": "", "threshold": "", "threshold_steps": ""}
 
 
-def baseline_row(env_id: str, seed: int, steps: int, episodes: int) -> dict:
-    """Train the baseline for ``env_id`` at ``seed`` for ``steps`` env steps and score it.
+def evaluation_curve(env_id: str, every: int, episodes: int) -> tuple[object, list]:
+    """An SB3 callback that scores the model as it trains, every ``every`` env steps, over
+    ``episodes`` sampled episodes (``score``; DQN at its exploration rate of the moment), as our
+    training loop's evaluations do; and the list of ``(env step, mean return)`` it fills.
 
     Introduced in: notebooks/06_your_env.ipynb
     """
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    curve = []
+
+    class Curve(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= (len(curve) + 1) * every:
+                returns = score(self.model, env_id, episodes, greedy=False)
+                curve.append((self.num_timesteps, float(returns.mean())))
+            return True
+
+    return Curve(), curve
+
+
+def baseline_row(env_id: str, seed: int, steps: int, episodes: int, every: int = 2000,
+                 eval_episodes: int = 5) -> dict:
+    """Train the baseline for ``env_id`` at ``seed`` for ``steps`` env steps and score it.
+
+    Where the env has a ``reward_threshold`` (``suite.reward_threshold``), the model is also
+    scored every ``every`` steps over ``eval_episodes`` episodes, and ``threshold_steps`` says
+    when that first reached it (``suite.steps_to_threshold``).
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
+    from minidreamer.studies.suite import reward_threshold, steps_to_threshold
+
     algo, source, settings = baseline_for(env_id, steps)
+    threshold = reward_threshold(env_id)
+    callback, curve = evaluation_curve(env_id, every, eval_episodes) if threshold is not None \
+        else (None, [])
     t0 = time.time()
     model = make_model(algo, env_id, settings, seed)
-    model.learn(total_timesteps=steps)
-    minutes = (time.time() - t0) / 60
+    model.learn(total_timesteps=steps, callback=callback)
+    minutes = (time.time() - t0) / 60  # the evaluations' time included, as in our runs'
     sampled = score(model, env_id, episodes, greedy=False)
     greedy = score(model, env_id, episodes, greedy=True)
     return {"env": env_id, "seed": seed, "steps": steps, "algo": algo, "hyperparameters": source,
             "train_minutes": minutes, "episodes": len(sampled),
             "return_mean": float(sampled.mean()), "return_std": float(sampled.std()),
             "positive": float((sampled > 0).mean()), "greedy_mean": float(greedy.mean()),
-            "greedy_std": float(greedy.std())}
+            "greedy_std": float(greedy.std()), "threshold": "" if threshold is None else threshold,
+            "threshold_steps": steps_to_threshold([s for s, _ in curve], [r for _, r in curve],
+                                                  threshold)}
 
 
 def run_baselines(envs: list[str], seeds: list[int], preset_name: str | None, table: str,
@@ -291,7 +324,8 @@ def run_baselines(envs: list[str], seeds: list[int], preset_name: str | None, ta
             if (env_id, seed, random) in done:
                 continue
             row = (random_row(env_id, seed, run.final_eval_episodes) if random else
-                   baseline_row(env_id, seed, steps, run.final_eval_episodes))
+                   baseline_row(env_id, seed, steps, run.final_eval_episodes, run.eval_every,
+                                run.eval_episodes))
             rows = [r for r in (read_csv(table) if os.path.exists(table) else [])
                     if key(r) != key(row)] + [row]
             write_csv(table, rows, command, BASELINE_COLUMNS)

@@ -61,7 +61,38 @@ SUITE = {"CartPole-v1": 1, "Pendulum-v1": 1,
          "minidreamer.studies.suite_envs:MiniGrid-SimpleCrossingS9N1-RGB-v0": 2.5,
          "ALE/Boxing-v5": 0.2}
 COLUMNS = ("env", "seed", "steps", "updates", "train_minutes", "episodes", "return_mean",
-           "return_std", "positive", "greedy_mean", "greedy_std", "settings")
+           "return_std", "positive", "greedy_mean", "greedy_std", "threshold", "threshold_steps",
+           "settings")
+
+
+def reward_threshold(env_id: str) -> float | None:
+    """The return at which gymnasium counts ``env_id`` solved (its registered
+    ``reward_threshold``: CartPole-v1 475, MountainCar-v0 -110), or None where it names none.
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
+    from minidreamer.envs.adapt import gymnasium_make
+
+    if env_id.startswith("ALE/"):
+        import ale_py
+
+        gymnasium.register_envs(ale_py)
+    env = gymnasium_make(env_id)  # made, not looked up: "module:Id" registers on import
+    threshold = env.spec.reward_threshold if env.spec is not None else None
+    env.close()
+    return threshold
+
+
+def steps_to_threshold(steps, returns, threshold: float | None) -> int | str:
+    """The env steps of the first evaluation whose mean return reaches ``threshold``: ``""``
+    without a threshold, ``"never"`` when no evaluation reached it.
+
+    Introduced in: notebooks/06_your_env.ipynb
+    """
+    if threshold is None:
+        return ""
+    reached = [int(s) for s, r in zip(steps, returns) if r >= threshold]
+    return reached[0] if reached else "never"
 
 
 def suite_row(env_id: str, seed: int, preset_name: str | None, out_dir: str,
@@ -75,13 +106,15 @@ def suite_row(env_id: str, seed: int, preset_name: str | None, out_dir: str,
     ``return_*``: sampled actions (the policy as trained), ``greedy_*``: its mode; ``positive``:
     the fraction of sampled episodes with a return above 0 (Catch's catches, MiniGrid's
     successes). Scores are over ``final_eval_episodes`` episodes, on evaluation seeds that are
-    not the training seed.
+    not the training seed. ``threshold_steps``: when the evaluations during training (every
+    ``eval_every`` steps, ``eval_episodes`` sampled episodes) first reached the env's
+    ``reward_threshold`` (``steps_to_threshold``).
 
     Introduced in: notebooks/06_your_env.ipynb
     """
     from minidreamer.run_folder import setup_run, write_run_config
     from minidreamer.training.evaluate import evaluate
-    from minidreamer.training.loop import train_agent
+    from minidreamer.training.loop import read_metrics, train_agent
 
     preset, agent, run = setup_run(env_id, preset_name, seed=seed, settings=settings)
     if budget != 1:
@@ -93,11 +126,14 @@ def suite_row(env_id: str, seed: int, preset_name: str | None, out_dir: str,
     n = run.final_eval_episodes
     sampled = evaluate(agent, run, n, greedy=False, trained_steps=summary["steps"])
     greedy = evaluate(agent, run, n, greedy=True, trained_steps=summary["steps"])
+    threshold, curve = reward_threshold(env_id), read_metrics(out_dir)
     return {"env": env_id, "seed": seed, "steps": summary["steps"], "updates": summary["updates"],
             "train_minutes": summary["seconds"] / 60, "episodes": len(sampled),
             "return_mean": float(sampled.mean()), "return_std": float(sampled.std()),
             "positive": float((sampled > 0).mean()), "greedy_mean": float(greedy.mean()),
-            "greedy_std": float(greedy.std()), "settings": " ".join(settings or []) or "default"}
+            "greedy_std": float(greedy.std()), "threshold": "" if threshold is None else threshold,
+            "threshold_steps": steps_to_threshold(curve["step"], curve["eval_sampled"], threshold),
+            "settings": " ".join(settings or []) or "default"}
 
 
 def write_rows(path: str, rows: list[dict], command: str) -> None:
