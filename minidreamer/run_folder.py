@@ -24,6 +24,16 @@ from minidreamer.training.run_config import RunConfig
 SETTING_PARTS = ("world_model", "rssm", "actor_critic", "transformer", "run")
 
 
+def _optional_type(config, field: str) -> type:
+    """The type of ``config``'s field declared ``int | None`` (or float, str): int, float, str."""
+    declared = str(next(f.type for f in dataclasses.fields(config) if f.name == field))
+    first = declared.replace(" ", "").split("|")[0]
+    kinds = {"int": int, "float": float, "str": str}
+    if first not in kinds:
+        raise ValueError(f"{declared} fields can't be set from text")
+    return kinds[first]
+
+
 def apply_settings(agent_config, run: RunConfig, settings: list[str] | None):
     """``agent_config`` and ``run`` with ``PART.FIELD=VALUE`` changes (the CLI's ``--set``).
 
@@ -48,9 +58,10 @@ def apply_settings(agent_config, run: RunConfig, settings: list[str] | None):
                 if value.lower() not in ("0", "1", "true", "false"):
                     raise ValueError(value)
                 new = value.lower() in ("1", "true")
-            elif isinstance(old, (int, float, str)) or old is None:
-                # None: an optional number (e.g. a learning rate that defaults to another's)
-                new = type(old)(value) if old is not None else float(value)
+            elif isinstance(old, (int, float, str)):
+                new = type(old)(value)
+            elif old is None:  # an optional field (e.g. run.size): the type it is declared with
+                new = _optional_type(sub, field)(value)
             else:
                 raise ValueError(f"{type(old).__name__} fields can't be set from text")
         except ValueError as error:

@@ -348,3 +348,17 @@ def test_result_tables_end_each_row_with_what_made_it(tmp_path):
     assert tables.command_line(["suite", "--out", "runs/a b"]) == (
         "python -m minidreamer suite --out 'runs/a b'")
     assert "-core " in tables.machine_name()
+
+
+def test_set_reads_an_optional_field_as_the_type_it_is_declared_with():
+    from minidreamer import presets
+    from minidreamer.run_folder import apply_settings
+
+    agent, run = presets.load_preset("tiny").dreamer_for("CartPole-v1")
+    assert run.size is None and run.blackout is None  # "*": frames at the env's own side
+    _, changed = apply_settings(agent, run, ["run.size=32"])
+    assert changed.size == 32 and isinstance(changed.size, int)  # make_env refuses 32.0
+    with pytest.raises(ValueError, match="run.size=x"):
+        apply_settings(agent, run, ["run.size=x"])
+    with pytest.raises(ValueError, match="can't be set from text"):
+        apply_settings(agent, run, ["run.blackout=3"])
