@@ -124,3 +124,18 @@ def test_the_evaluation_curve_scores_the_model_every_so_many_steps():
     model.learn(total_timesteps=60, callback=callback)
     assert [step for step, _ in curve] == [20, 40, 60]
     assert all(mean >= 8 for _, mean in curve)  # CartPole pays 1 a step, 8 steps at the least
+
+
+def test_scoring_during_training_does_not_change_what_is_trained():
+    pytest.importorskip("stable_baselines3")
+    import torch
+
+    settings = {"learning_starts": 10, "train_freq": 4, "exploration_fraction": 0.5}
+    trained = []
+    for evaluate in (False, True):
+        model = baselines.make_model("DQN", "CartPole-v1", dict(settings), seed=0)
+        callback = baselines.evaluation_curve("CartPole-v1", every=40, episodes=2)[0] \
+            if evaluate else None
+        model.learn(total_timesteps=200, callback=callback)
+        trained.append(torch.cat([p.detach().flatten() for p in model.policy.parameters()]))
+    assert torch.equal(trained[0], trained[1])  # epsilon and random actions drew the same

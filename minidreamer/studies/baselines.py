@@ -256,6 +256,9 @@ def evaluation_curve(env_id: str, every: int, episodes: int) -> tuple[object, li
 
     Introduced in: notebooks/06_your_env.ipynb
     """
+    import random
+
+    import torch
     from stable_baselines3.common.callbacks import BaseCallback
 
     curve = []
@@ -263,7 +266,18 @@ def evaluation_curve(env_id: str, every: int, episodes: int) -> tuple[object, li
     class Curve(BaseCallback):
         def _on_step(self) -> bool:
             if self.num_timesteps >= (len(curve) + 1) * every:
+                # the random streams training draws from (DQN's epsilon and its random
+                # actions, SB3's sampling) are put back as they were: evaluating must not change
+                # what is trained. At CartPole's 20,000 steps DQN scored 500 at seed 0 without
+                # evaluations, and 142 with evaluations that drew from those streams.
+                space = self.model.action_space.np_random.bit_generator
+                states = (random.getstate(), np.random.get_state(), torch.get_rng_state(),
+                          space.state)
                 returns = score(self.model, env_id, episodes, greedy=False)
+                random.setstate(states[0])
+                np.random.set_state(states[1])
+                torch.set_rng_state(states[2])
+                space.state = states[3]
                 curve.append((self.num_timesteps, float(returns.mean())))
             return True
 
