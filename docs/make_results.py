@@ -50,6 +50,10 @@ DESCRIPTIONS = {
     "ranks_catch_small": "Catch under `small` trained data-parallel on two ranks (`torchrun "
     "--nproc-per-node 2`), 6000 env steps per rank, three seeds, scored over 100 sampled and 100 "
     "greedy episodes.",
+    "reward_probe_small": "The default agent's world model fitted offline to 10,000 steps of "
+    "random play (`benchmarks/reward_probe.py`), no actor: every few hundred updates, whether its "
+    "reward head predicts the rewarded steps and how far its decoder is from drawing what moves, with "
+    "and without the conv norm, on the pixel navigation env, Catch and the memory env.",
     "scale_cpu": "Throughput with one process and with two on one machine "
     "(`benchmarks/scale.py`): the small Catch agent's env steps and updates per second with one "
     "rank and two, and CMA-ES candidates scored per minute with one worker and two.",
@@ -57,8 +61,9 @@ DESCRIPTIONS = {
     "recurrent PPO for the memory task; rl-baselines3-zoo's settings) on the suite's envs at the suite's "
     "env steps and seeds, 100 sampled and 100 greedy episodes a row.",
     "suite_conv_norm0_small": "The default agent without its conv layers' channel norm "
-    "(`--set world_model.conv_norm=0`) on the pixel navigation env and the first suite's pixel "
-    "envs, seed 0, at the suite's budgets.",
+    "(`--set world_model.conv_norm=0`) at the suite's budgets: on the first suite's pixel envs "
+    "and the pixel navigation env at seed 0, and on the pixel navigation env with frames at "
+    "32 x 32 (`run.size=32`) at three seeds.",
     "suite_diagnosis_small": "What the default agent's runs on the wider suite's envs show when "
     "they do not learn (`python -m minidreamer diagnose`): the rewards and successes in the "
     "replay, whether the reward head predicts at least half of each reward with its sign, the "
