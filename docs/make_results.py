@@ -70,6 +70,9 @@ DESCRIPTIONS = {
     "actor's entropy, the return scale, and the decoder's error on what moves.",
     "suite_prior_heads0_small": "The suite of the default agent before `prior_heads = 1` became "
     "its default: six envs, three to five seeds.",
+    "suite_threshold_small": "The default agent rerun on the suite's envs that have gymnasium's "
+    "`reward_threshold` (CartPole-v1's 475), to record when its evaluations during training "
+    "first reached it: three seeds, scored as the suite scores them.",
     "suite_small": "The suite of the default agent: six envs it was not tuned for and three of "
     "the wider suite (MountainCar, CueRecall, GoalGrid), three to five seeds, 100 sampled and 100 "
     "greedy episodes a row.",
@@ -196,12 +199,15 @@ def suite_summary(root: pathlib.Path = ROOT) -> str:
         chance = [float(r["return_mean"]) for r in chance]
         cols.append(short(sum(chance) / len(chance)) if chance else "—")
         out.append("| " + " | ".join(cols) + " |")
-    return "\n".join(out + threshold_table(ours, base)) + "\n"
+    timed = root / "data" / "suite_threshold_small.csv"  # reruns that record the threshold
+    return "\n".join(out + threshold_table(ours + (read(timed) if timed.exists() else []),
+                                            base)) + "\n"
 
 
 def threshold_table(ours: list[dict], base: list[dict]) -> list[str]:
     """The envs with gymnasium's ``reward_threshold``: when each seed's evaluations during
-    training first reached it (rows made before the column existed are left out)."""
+    training first reached it (rows made before the column existed are left out; reruns of
+    ours that record it are in ``suite_threshold_small.csv``)."""
     timed = [r for r in ours + base if r.get("threshold")]
     if not timed:
         return []
