@@ -268,8 +268,7 @@ def evaluation_curve(env_id: str, every: int, episodes: int) -> tuple[object, li
             if self.num_timesteps >= (len(curve) + 1) * every:
                 # the random streams training draws from (DQN's epsilon and its random
                 # actions, SB3's sampling) are put back as they were: evaluating must not change
-                # what is trained. At CartPole's 20,000 steps DQN scored 500 at seed 0 without
-                # evaluations, and 142 with evaluations that drew from those streams.
+                # what is trained (left to draw from them, it changed DQN's CartPole policy)
                 space = self.model.action_space.np_random.bit_generator
                 states = (random.getstate(), np.random.get_state(), torch.get_rng_state(),
                           space.state)
